@@ -1,0 +1,1 @@
+"""The `neudon` command line: a thin Typer shell over `neudon_core`."""

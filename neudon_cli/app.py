@@ -1,0 +1,59 @@
+"""Entry point. Each subcommand lives in `neudon_cli/commands/<name>.py` with a `register(app, bench)`.
+
+User errors (`NeudonError`) become one red line and exit code 2; Ctrl-C exits 130 (commands that write
+checkpoints save one first).
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import sys
+
+import typer
+
+from neudon_cli import commands
+from neudon_core.errors import NeudonError
+from neudon_core.progress import console
+
+app = typer.Typer(
+    name="neudon",
+    help="Posed photos to accurate meshes with an uncertainty-aware neural SDF (NeuDonatello).",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+bench_app = typer.Typer(help="Benchmarks: speed, memory and quality, measured as ratios in one run.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+# Order fixes the order in `neudon --help`; any further module in commands/ is registered after these.
+_ORDER = ("prepare", "fit", "mesh", "evaluate", "demo")
+_found = sorted(m.name for m in pkgutil.iter_modules(commands.__path__))
+for _name in [n for n in _ORDER if n in _found] + [n for n in _found if n not in _ORDER]:
+    importlib.import_module(f"neudon_cli.commands.{_name}").register(app, bench_app)
+
+
+def main() -> None:
+    try:
+        app(standalone_mode=False)
+    except NeudonError as e:
+        console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted[/]")
+        sys.exit(130)
+    except Exception as e:  # click usage errors and aborts
+        import click
+
+        if isinstance(e, click.exceptions.ClickException):
+            e.show()
+            sys.exit(2)
+        if isinstance(e, click.exceptions.Abort):
+            sys.exit(130)
+        if isinstance(e, click.exceptions.Exit):
+            sys.exit(e.exit_code)
+        raise
+
+
+if __name__ == "__main__":
+    main()

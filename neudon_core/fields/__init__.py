@@ -1,0 +1,1 @@
+"""Neural fields: hash-grid encoding, geometry (SDF), uncertainty, colour, scale, background, proposals."""

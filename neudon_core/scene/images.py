@@ -1,0 +1,103 @@
+"""Image IO with clear errors: every unreadable or truncated file is reported by name."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".exr", ".webp")
+
+
+def is_image_file(p: Path) -> bool:
+    return p.is_file() and p.suffix.lower() in IMAGE_EXTS and not p.name.startswith(".")
+
+
+def _imread(path: Path, flags: int) -> np.ndarray:
+    import cv2
+
+    if not path.is_file():
+        raise InputError(f"{path}: image file is missing")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img = cv2.imdecode(data, flags) if data.size else None
+    if img is None:
+        raise InputError(f"{path}: unreadable or truncated image")
+    return img
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) without decoding the full image where possible."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            return int(im.width), int(im.height)
+    except ImportError:
+        pass
+    except Exception:
+        raise InputError(f"{path}: unreadable or truncated image") from None
+    img = _imread(path, -1)
+    return int(img.shape[1]), int(img.shape[0])
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """RGB float32 in [0,1]; an alpha channel is dropped (use `read_rgba` to keep it)."""
+    import cv2
+
+    img = _imread(Path(path), cv2.IMREAD_UNCHANGED)
+    img = _to_float(img)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return np.ascontiguousarray(img[..., 2::-1][..., :3] if img.shape[2] >= 3 else np.repeat(img[..., :1], 3, 2))
+
+
+def read_rgba(path: Path) -> np.ndarray:
+    """RGBA float32 in [0,1] (alpha 1 where the file has none)."""
+    import cv2
+
+    img = _to_float(_imread(Path(path), cv2.IMREAD_UNCHANGED))
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    rgb = img[..., 2::-1] if img.shape[2] >= 3 else np.repeat(img[..., :1], 3, 2)
+    a = img[..., 3:4] if img.shape[2] == 4 else np.ones_like(rgb[..., :1])
+    return np.ascontiguousarray(np.concatenate([rgb[..., :3], a], axis=2))
+
+
+def read_mask(path: Path) -> np.ndarray:
+    import cv2
+
+    m = _imread(Path(path), cv2.IMREAD_UNCHANGED)
+    if m.ndim == 3:
+        m = m[..., 3] if m.shape[2] == 4 else m.max(axis=2)
+    return m > (0.5 * np.iinfo(m.dtype).max if np.issubdtype(m.dtype, np.integer) else 0.5)
+
+
+def write_image(path: Path, rgb: np.ndarray) -> Path:
+    """Write float [0,1] or uint8 RGB(A)/gray atomically; format from the extension."""
+    import cv2
+
+    from ..atomic import atomic_path
+
+    a = np.asarray(rgb)
+    if a.dtype != np.uint8:
+        a = (np.clip(a, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    if a.ndim == 3 and a.shape[2] == 3:
+        a = a[..., ::-1]
+    elif a.ndim == 3 and a.shape[2] == 4:
+        a = a[..., [2, 1, 0, 3]]
+    with atomic_path(path) as tmp:
+        ok, buf = cv2.imencode(Path(path).suffix or ".png", np.ascontiguousarray(a))
+        if not ok:
+            raise InputError(f"{path}: could not encode image")
+        tmp.write_bytes(buf.tobytes())
+    return Path(path)
+
+
+def _to_float(img: np.ndarray) -> np.ndarray:
+    if img.dtype == np.uint8:
+        return img.astype(np.float32) / 255.0
+    if img.dtype == np.uint16:
+        return img.astype(np.float32) / 65535.0
+    return img.astype(np.float32)

@@ -1,0 +1,274 @@
+"""The scene model: posed, undistorted pinhole images plus a normalisation, stored as `scene.json`.
+
+Conventions (documented once, used everywhere):
+- `c2w` is camera-to-world in the input's *world* frame, OpenCV camera axes (x right, y down, z forward).
+- Intrinsics are pinhole after undistortion, in pixels of the stored image; pixel centres at +0.5.
+- Normalisation: x_norm = (x_world - center) * scale maps the region of interest into the unit sphere
+  (objects, outdoor foreground) or the [-1, 1]^3 box (indoor). Meshes are written back in world units.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from ..atomic import write_json
+from ..errors import InputError
+
+SCENE_FILE = "scene.json"
+FORMAT = "neudon-scene"
+VERSION = 1
+SceneKind = Literal["object", "indoor", "outdoor"]
+KINDS = ("object", "indoor", "outdoor")
+
+
+@dataclass
+class Camera:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    c2w: np.ndarray  # 4x4, OpenCV axes, world frame
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.c2w[:3, 3].copy()
+
+    @property
+    def w2c(self) -> np.ndarray:
+        from .conventions import c2w_to_w2c
+
+        return c2w_to_w2c(self.c2w)
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points (N,3) -> pixel coordinates (N,2) and depth along the optical axis (N,)."""
+        p = np.asarray(points, dtype=np.float64)
+        w2c = self.w2c
+        pc = p @ w2c[:3, :3].T + w2c[:3, 3]
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.fx * pc[:, 0] / z + self.cx
+            v = self.fy * pc[:, 1] / z + self.cy
+        return np.stack([u, v], axis=1), z
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "width": int(self.width),
+            "height": int(self.height),
+            "fx": float(self.fx),
+            "fy": float(self.fy),
+            "cx": float(self.cx),
+            "cy": float(self.cy),
+            "c2w": np.asarray(self.c2w, dtype=np.float64).tolist(),
+        }
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "Camera":
+        return Camera(
+            width=int(d["width"]),
+            height=int(d["height"]),
+            fx=float(d["fx"]),
+            fy=float(d["fy"]),
+            cx=float(d["cx"]),
+            cy=float(d["cy"]),
+            c2w=np.asarray(d["c2w"], dtype=np.float64),
+        )
+
+
+@dataclass
+class Frame:
+    file: str  # relative to the scene folder
+    camera: Camera
+    mask: str | None = None  # relative path of a single-channel mask (nonzero = foreground)
+    split: str = "train"  # "train" or "test" (held-out views for PSNR / previews)
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"file": self.file, **self.camera.to_dict(), "split": self.split}
+        if self.mask is not None:
+            d["mask"] = self.mask
+        return d
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "Frame":
+        return Frame(file=str(d["file"]), camera=Camera.from_dict(d), mask=d.get("mask"), split=d.get("split", "train"))
+
+
+@dataclass
+class Normalization:
+    center: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    scale: float = 1.0
+
+    def to_normalized(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x, dtype=np.float64) - self.center) * self.scale
+
+    def to_world(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(x, dtype=np.float64) / self.scale + self.center
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """4x4 similarity mapping world -> normalised coordinates."""
+        m = np.eye(4) * self.scale
+        m[3, 3] = 1.0
+        m[:3, 3] = -self.center * self.scale
+        return m
+
+    def c2w_normalized(self, c2w: np.ndarray) -> np.ndarray:
+        """Camera-to-world expressed in the normalised frame (rotation unchanged)."""
+        out = np.asarray(c2w, dtype=np.float64).copy()
+        out[:3, 3] = self.to_normalized(out[:3, 3])
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"center": np.asarray(self.center, dtype=np.float64).tolist(), "scale": float(self.scale)}
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "Normalization":
+        return Normalization(center=np.asarray(d["center"], dtype=np.float64), scale=float(d["scale"]))
+
+
+@dataclass
+class Scene:
+    root: Path
+    frames: list[Frame]
+    kind: str = "object"
+    normalization: Normalization = field(default_factory=Normalization)
+    gt_mesh: str | None = None  # relative path, world frame
+    source: dict[str, Any] = field(default_factory=dict)  # where it came from (reader, paths, extras)
+
+    # ---- access -------------------------------------------------------------------------------
+    @property
+    def path(self) -> Path:
+        return self.root / SCENE_FILE
+
+    def image_path(self, i: int) -> Path:
+        return self.root / self.frames[i].file
+
+    def mask_path(self, i: int) -> Path | None:
+        m = self.frames[i].mask
+        return None if m is None else self.root / m
+
+    def gt_mesh_path(self) -> Path | None:
+        return None if self.gt_mesh is None else self.root / self.gt_mesh
+
+    def split_indices(self, split: str) -> list[int]:
+        return [i for i, f in enumerate(self.frames) if f.split == split]
+
+    def load_image(self, i: int) -> np.ndarray:
+        """RGB float32 HxWx3 in [0, 1]."""
+        from .images import read_rgb
+
+        return read_rgb(self.image_path(i))
+
+    def load_mask(self, i: int) -> np.ndarray | None:
+        """Boolean HxW foreground mask, or None."""
+        p = self.mask_path(i)
+        if p is None:
+            return None
+        from .images import read_mask
+
+        return read_mask(p)
+
+    def camera_centers(self) -> np.ndarray:
+        return np.stack([f.camera.center for f in self.frames])
+
+    # ---- io -----------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "kind": self.kind,
+            "normalization": self.normalization.to_dict(),
+            "gt_mesh": self.gt_mesh,
+            "source": self.source,
+            "frames": [f.to_dict() for f in self.frames],
+        }
+
+    def save(self) -> Path:
+        """Write `scene.json` atomically (validating first, so no broken scene is ever written)."""
+        validate(self, check_files=True)
+        return write_json(self.path, self.to_dict())
+
+    @staticmethod
+    def load(path: str | Path, check_files: bool = True) -> "Scene":
+        """Load and validate a scene folder (or its scene.json)."""
+        path = Path(path)
+        root = path.parent if path.name == SCENE_FILE else path
+        sj = root / SCENE_FILE
+        if not root.exists():
+            raise InputError(f"{root}: scene folder does not exist")
+        if not sj.is_file():
+            raise InputError(f"{sj}: no scene.json (create one with `neudon prepare`)")
+        try:
+            d = json.loads(sj.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise InputError(f"{sj}: not valid JSON ({e})") from None
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise InputError(f"{sj}: not a neudon scene file (missing \"format\": \"{FORMAT}\")")
+        try:
+            scene = Scene(
+                root=root,
+                frames=[Frame.from_dict(f) for f in d["frames"]],
+                kind=d.get("kind", "object"),
+                normalization=Normalization.from_dict(d["normalization"]),
+                gt_mesh=d.get("gt_mesh"),
+                source=d.get("source", {}),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"{sj}: malformed scene ({type(e).__name__}: {e})") from None
+        validate(scene, check_files=check_files)
+        return scene
+
+
+def validate(scene: Scene, check_files: bool = True) -> None:
+    """Raise InputError naming the file and problem for anything training could trip over later."""
+    sj = scene.root / SCENE_FILE
+    if scene.kind not in KINDS:
+        raise InputError(f"{sj}: unknown scene kind {scene.kind!r} (expected one of {', '.join(KINDS)})")
+    if len(scene.frames) == 0:
+        raise InputError(f"{sj}: the scene has no images")
+    n = scene.normalization
+    if not (np.all(np.isfinite(n.center)) and np.asarray(n.center).shape == (3,) and np.isfinite(n.scale) and n.scale > 0):
+        raise InputError(f"{sj}: normalisation must have a finite 3-vector centre and a positive scale")
+    for i, f in enumerate(scene.frames):
+        c = f.camera
+        where = f"{sj}: frame {i} ({f.file})"
+        if c.width <= 0 or c.height <= 0:
+            raise InputError(f"{where}: image size must be positive")
+        if not (c.fx > 0 and c.fy > 0 and np.isfinite([c.cx, c.cy]).all()):
+            raise InputError(f"{where}: focal lengths must be positive and the principal point finite")
+        if c.c2w.shape != (4, 4) or not np.all(np.isfinite(c.c2w)):
+            raise InputError(f"{where}: c2w must be a finite 4x4 matrix")
+        R = c.c2w[:3, :3]
+        if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
+            raise InputError(f"{where}: the rotation of c2w is not orthonormal")
+        if f.split not in ("train", "test"):
+            raise InputError(f"{where}: split must be 'train' or 'test', got {f.split!r}")
+        if check_files:
+            from .images import image_size
+
+            p = scene.root / f.file
+            if not p.is_file():
+                raise InputError(f"{p}: image file is missing")
+            wh = image_size(p)
+            if wh != (c.width, c.height):
+                raise InputError(f"{p}: image is {wh[0]}x{wh[1]} but scene.json says {c.width}x{c.height}")
+            if f.mask is not None:
+                mp = scene.root / f.mask
+                if not mp.is_file():
+                    raise InputError(f"{mp}: mask file is missing")
+                if image_size(mp) != (c.width, c.height):
+                    raise InputError(f"{mp}: mask size does not match its image")
+    if not scene.split_indices("train"):
+        raise InputError(f"{sj}: no training images (every frame is split 'test')")
+    if check_files and scene.gt_mesh is not None and not (scene.root / scene.gt_mesh).is_file():
+        raise InputError(f"{scene.root / scene.gt_mesh}: gt_mesh file is missing")
