@@ -12,6 +12,11 @@ import sys
 
 import typer
 
+try:  # typer >= 0.20 vendors click
+    from typer._click import exceptions as _click
+except ImportError:  # pragma: no cover
+    from click import exceptions as _click
+
 from neudon_cli import commands
 from neudon_core.errors import NeudonError
 from neudon_core.progress import console
@@ -42,17 +47,13 @@ def main() -> None:
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]")
         sys.exit(130)
-    except Exception as e:  # click usage errors and aborts
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
-            e.show()
-            sys.exit(2)
-        if isinstance(e, click.exceptions.Abort):
-            sys.exit(130)
-        if isinstance(e, click.exceptions.Exit):
-            sys.exit(e.exit_code)
-        raise
+    except _click.ClickException as e:  # usage errors: click's own one-line message
+        e.show()
+        sys.exit(2)
+    except typer.Abort:
+        sys.exit(130)
+    except typer.Exit as e:
+        sys.exit(e.exit_code)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,34 @@
+"""The CLI shell: subcommands exist with --help, user errors are one line with exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+COMMANDS = ["prepare", "fit", "mesh", "eval", "demo", "bench"]
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "neudon_cli.app", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_top_level_help_lists_every_command():
+    r = run_cli("--help")
+    assert r.returncode == 0, r.stderr
+    for c in COMMANDS:
+        assert c in r.stdout
+
+
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_each_command_has_help(cmd):
+    r = run_cli(cmd, "--help")
+    assert r.returncode == 0, r.stderr
+    assert "Usage" in r.stdout
+
+
+def test_unknown_command_is_a_usage_error():
+    r = run_cli("no-such-command")
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
