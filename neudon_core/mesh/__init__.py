@@ -1,1 +1,17 @@
-"""mesh"""
+"""Meshing: narrow-band marching cubes on any SDF field, PLY output with colours and variance."""
+
+from .components import largest_component
+from .narrowband import CallableField, MeshConfig, MeshResult, NoSurfaceError, extract_mesh, extract_mesh_config
+from .ply import read_ply, write_ply
+
+__all__ = [
+    "CallableField",
+    "MeshConfig",
+    "MeshResult",
+    "NoSurfaceError",
+    "extract_mesh",
+    "extract_mesh_config",
+    "largest_component",
+    "read_ply",
+    "write_ply",
+]

@@ -1,0 +1,35 @@
+"""NeRF++ background field for outdoor scenes: a small hash grid on inverted-sphere coordinates.
+
+(x/|x|, 1/|x|) is 4-D; it is embedded injectively in 3-D as x/|x| * (2 - 1/|x|) (radius 1..2), so the
+same 3-D hash grid serves it.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .color import dir_enc_dim, frequency_encoding
+from .grid_standin import GridSpec
+from .grids import make_grid
+
+
+def inverted_sphere(x: torch.Tensor) -> torch.Tensor:
+    r = x.norm(dim=-1, keepdim=True).clamp_min(1.0)
+    return x / r * (2.0 - 1.0 / r)
+
+
+class BackgroundField(nn.Module):
+    def __init__(self, grid: GridSpec, hidden: int = 64, dir_freq: int = 4, grid_impl: str = "auto"):
+        super().__init__()
+        self.grid = make_grid(grid, grid_impl)
+        self.dir_freq = dir_freq
+        self.density = nn.Sequential(nn.Linear(self.grid.out_dim, hidden), nn.ReLU(), nn.Linear(hidden, 1 + 15))
+        self.rgb = nn.Sequential(nn.Linear(15 + dir_enc_dim(dir_freq), hidden), nn.ReLU(), nn.Linear(hidden, 3))
+
+    def forward(self, x: torch.Tensor, view_dir: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World points outside the unit sphere -> (density (N,), rgb (N, 3))."""
+        h = self.density(self.grid(inverted_sphere(x)))
+        sigma = nn.functional.softplus(h[:, 0] - 1.0)
+        rgb = torch.sigmoid(self.rgb(torch.cat([h[:, 1:], frequency_encoding(view_dir, self.dir_freq)], -1)))
+        return sigma, rgb

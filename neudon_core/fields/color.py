@@ -1,0 +1,77 @@
+"""Colour network phi_c with Lipschitz-normalised layers (PermutoSDF, supp. eqs. 6-7) and appearance codes."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def frequency_encoding(d: torch.Tensor, n_freq: int) -> torch.Tensor:
+    """[d, sin(2^k pi d), cos(2^k pi d)] for k < n_freq (view directions)."""
+    out = [d]
+    for k in range(n_freq):
+        out += [torch.sin((2.0**k) * math.pi * d), torch.cos((2.0**k) * math.pi * d)]
+    return torch.cat(out, dim=-1)
+
+
+def dir_enc_dim(n_freq: int) -> int:
+    return 3 + 6 * n_freq
+
+
+class LipschitzLinear(nn.Module):
+    """y = W_hat x + b with each row of W rescaled so its absolute sum is <= softplus(kappa) (supp. eq. 6)."""
+
+    def __init__(self, n_in: int, n_out: int):
+        super().__init__()
+        self.lin = nn.Linear(n_in, n_out)
+        with torch.no_grad():
+            c = self.lin.weight.abs().sum(1).max().item()
+        self.kappa = nn.Parameter(torch.tensor(math.log(math.expm1(c))))
+
+    def bound(self) -> torch.Tensor:
+        return nn.functional.softplus(self.kappa)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        w = self.lin.weight
+        scale = torch.clamp(self.bound() / w.abs().sum(1), max=1.0)
+        return nn.functional.linear(x, w * scale[:, None], self.lin.bias)
+
+
+class ColorNet(nn.Module):
+    def __init__(self, z_dim: int, n_images: int, hidden: int = 256, layers: int = 4, appearance_dim: int = 32,
+                 dir_freq: int = 4):
+        super().__init__()
+        self.dir_freq = dir_freq
+        self.appearance = nn.Embedding(max(n_images, 1), appearance_dim) if appearance_dim > 0 else None
+        if self.appearance is not None:
+            nn.init.normal_(self.appearance.weight, 0.0, 1e-2)
+        n_in = 3 + z_dim + 3 + dir_enc_dim(dir_freq) + appearance_dim
+        dims = [n_in] + [hidden] * layers + [3]
+        self.layers = nn.ModuleList(LipschitzLinear(a, b) for a, b in zip(dims[:-1], dims[1:]))
+
+    def mean_embedding(self) -> torch.Tensor | None:
+        return None if self.appearance is None else self.appearance.weight.mean(0)
+
+    def forward(self, x, z, normal, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
+        """image_ids (N,) long, or None for the mean appearance embedding (evaluation, mesh colours)."""
+        parts = [x, z, normal, frequency_encoding(view_dir, self.dir_freq)]
+        if self.appearance is not None:
+            if image_ids is None:
+                parts.append(self.mean_embedding()[None].expand(x.shape[0], -1))
+            else:
+                parts.append(self.appearance(image_ids))
+        h = torch.cat(parts, dim=-1)
+        for i, layer in enumerate(self.layers):
+            h = layer(h)
+            if i < len(self.layers) - 1:
+                h = torch.relu(h)
+        return torch.sigmoid(h)
+
+    def lipschitz_loss(self) -> torch.Tensor:
+        """prod_i softplus(kappa_i) (supp. eq. 7)."""
+        out = torch.ones((), device=self.layers[0].kappa.device)
+        for layer in self.layers:
+            out = out * layer.bound()
+        return out

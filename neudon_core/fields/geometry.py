@@ -1,0 +1,83 @@
+"""Geometry network phi_g: (x, grid features) -> mean SDF f and feature z, with its exact gradient.
+
+The gradient is built in the forward pass (grid Jacobian + MLP chain rule): measured 11x faster than
+autograd double backward on CPU, and still differentiable w.r.t. every parameter (for the eikonal loss).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .grid_standin import GridSpec
+from .grids import make_grid
+
+SOFTPLUS_BETA = 100.0
+
+
+class GeometryNet(nn.Module):
+    def __init__(self, grid: GridSpec, hidden: int = 256, z_dim: int = 256, sphere_radius: float = 0.5,
+                 inside_out: bool = False, grid_impl: str = "auto"):
+        super().__init__()
+        self.grid = make_grid(grid, grid_impl)
+        e = self.grid.out_dim
+        self.z_dim = z_dim
+        self.lin1 = nn.Linear(3 + e, hidden)
+        self.lin2 = nn.Linear(hidden, 1 + z_dim)
+        self._geometric_init(sphere_radius, inside_out)
+
+    @torch.no_grad()
+    def _geometric_init(self, r: float, inside_out: bool) -> None:
+        """SAL/IDR sphere init: f(x) ~ |x| - r (or r - |x| seen from inside a room)."""
+        h = self.lin1.out_features
+        nn.init.normal_(self.lin1.weight[:, :3], 0.0, math.sqrt(2.0) / math.sqrt(h))
+        self.lin1.weight[:, 3:].zero_()
+        self.lin1.bias.zero_()
+        nn.init.normal_(self.lin2.weight, 0.0, 1e-4)
+        mean = math.sqrt(math.pi) / math.sqrt(h)
+        self.lin2.weight[0].normal_(-mean if inside_out else mean, 1e-4)
+        self.lin2.bias.zero_()
+        self.lin2.bias[0] = r if inside_out else -r
+        # the feature outputs start as random projections so the colour network sees position early
+        nn.init.normal_(self.lin2.weight[1:], 0.0, 1.0 / math.sqrt(h))
+
+    def _head(self, x: torch.Tensor, feats: torch.Tensor):
+        hpre = self.lin1(torch.cat([x, feats], dim=-1))
+        a = nn.functional.softplus(hpre, beta=SOFTPLUS_BETA)
+        out = self.lin2(a)
+        return hpre, out[:, 0], out[:, 1:]
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> (f (N,), z (N, z_dim), grid features (N, E))."""
+        feats = self.grid(x)
+        _, f, z = self._head(x, feats)
+        return f, z, feats
+
+    def sdf(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward(x)[0]
+
+    def forward_with_grad(self, x: torch.Tensor):
+        """-> (f, z, feats, grad f (N, 3)) with the gradient from the chain rule, no autograd on x."""
+        feats, jac = self.grid.forward_with_jacobian(x)
+        hpre, f, z = self._head(x, feats)
+        dact = torch.sigmoid(SOFTPLUS_BETA * hpre)  # softplus'
+        v = (dact * self.lin2.weight[0][None, :]) @ self.lin1.weight  # (N, 3 + E)
+        grad = v[:, :3] + torch.einsum("ne,nek->nk", v[:, 3:], jac.to(v.dtype))
+        return f, z, feats, grad
+
+    def numerical_grad(self, x: torch.Tensor, step: torch.Tensor, with_laplacian: bool = False):
+        """Central differences with a per-point step (N,) (NeuRodin's stochastic step); 6 SDF evaluations.
+
+        Returns grad (N, 3) and, when asked, the Laplacian estimate (N,) that Neuralangelo's curvature
+        loss uses (needs f(x) from the caller, so the Laplacian is returned as the sum of f(x +- h e_k)).
+        """
+        n = x.shape[0]
+        eye = torch.eye(3, device=x.device, dtype=x.dtype)
+        offs = torch.cat([eye, -eye], 0)[None] * step[:, None, None]  # (N, 6, 3)
+        f6 = self.sdf((x[:, None, :] + offs).reshape(-1, 3)).reshape(n, 6)
+        grad = (f6[:, :3] - f6[:, 3:]) / (2 * step[:, None])
+        if with_laplacian:
+            return grad, f6.sum(1)
+        return grad, None

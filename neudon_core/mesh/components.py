@@ -1,0 +1,32 @@
+"""Connected components of the merged mesh (so `--keep-largest` sees the whole mesh, not one block)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+
+def component_labels(n_vertices: int, faces: np.ndarray) -> tuple[int, np.ndarray]:
+    """Vertex labels of the face-connectivity graph."""
+    f = np.asarray(faces, dtype=np.int64)
+    rows = np.concatenate([f[:, 0], f[:, 1]])
+    cols = np.concatenate([f[:, 1], f[:, 2]])
+    g = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n_vertices, n_vertices))
+    return connected_components(g, directed=False)
+
+
+def largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the component with the most faces; vertices are re-indexed compactly."""
+    if len(faces) == 0:
+        return vertices, faces
+    n, labels = component_labels(len(vertices), faces)
+    if n <= 1:
+        return vertices, faces
+    face_lab = labels[faces[:, 0]]
+    best = int(np.argmax(np.bincount(face_lab, minlength=n)))
+    faces = faces[face_lab == best]
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.reshape(-1)] = True
+    remap = np.cumsum(used) - 1
+    return vertices[used], remap[faces].astype(faces.dtype)

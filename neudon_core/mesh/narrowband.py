@@ -1,0 +1,405 @@
+"""Narrow-band marching cubes: evaluate the SDF only where the zero level set can be.
+
+Why: a dense 2048^3 grid is 8.6e9 samples (32 GiB as float32). A surface touches only ~1e7 of the fine
+cells, so we evaluate a coarse grid of cell centres, keep the cells whose |f(centre)| is small enough that
+the surface may pass through them (|f| <= margin * half-diagonal; margin > 1 covers networks that are not
+exactly 1-Lipschitz), split those into 8 children and repeat down to 2x2x2-cell bricks, whose grid corners
+are the only samples marching cubes reads.
+
+Marching cubes (scikit-image, Lewiner) runs per block of `block`^3 cells on a (block+1)^3 sample array
+with a cell mask, so cells whose corners were never evaluated are skipped. Blocks share their seam samples;
+every output vertex is keyed by the global grid edge it lies on, so seam vertices of neighbouring blocks
+merge into one (no duplicates, no cracks) and the result equals the dense marching-cubes mesh of the same
+grid whenever the band is conservative.
+
+Grid: `res` cells per axis over `bounds` (so res+1 samples per axis; any res >= 1 works), coordinates in
+the scene's normalised frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field as dc_field
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError, InputError
+from ..progress import make_progress
+
+# the 8 child / corner offsets of a cell
+SNAP = 1e-5  # grid units; below float32 resolution of a block-local coordinate
+OFF8 = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
+
+
+class NoSurfaceError(InputError):
+    """The SDF has no zero crossing inside the requested bounds."""
+
+
+@dataclass
+class MeshConfig:
+    res: int = 2048  # cells per axis (res + 1 samples)
+    bounds: tuple[tuple[float, float, float], tuple[float, float, float]] = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
+    block: int = 128  # cells per block edge; a power of two lets the hierarchy start coarse
+    margin: float = 2.0  # refine a cell when |f(centre)| <= margin * half-diagonal (Lipschitz safety)
+    coarse_cells: int = 64  # the coarse grid has at least this many cells per axis
+    batch_points: int = 2**18  # SDF evaluations per forward pass
+    dense: bool = False  # evaluate every grid sample (the Neuralangelo-style baseline)
+    colors: bool = True
+    uncertainty: bool = True
+    keep_largest: bool = False
+
+    def validate(self) -> None:
+        if not isinstance(self.res, (int, np.integer)) or isinstance(self.res, bool) or self.res < 1:
+            raise ConfigError(f"mesh resolution must be a positive integer, got {self.res!r}")
+        if not isinstance(self.block, (int, np.integer)) or self.block < 1:
+            raise ConfigError(f"mesh block size must be a positive integer, got {self.block!r}")
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in self.bounds)
+        if lo.shape != (3,) or hi.shape != (3,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise ConfigError(f"mesh bounds must be two finite 3-vectors, got {self.bounds!r}")
+        if not (hi > lo).all():
+            raise ConfigError(f"mesh bounds must have min < max on every axis, got {self.bounds!r}")
+        if not self.margin >= 1.0:
+            raise ConfigError(f"narrow-band margin must be >= 1 (1 is exact for a true SDF), got {self.margin}")
+        if self.batch_points < 1:
+            raise ConfigError(f"batch_points must be positive, got {self.batch_points}")
+
+
+@dataclass
+class MeshResult:
+    """A merged mesh in the normalised frame (convert with `Normalization.to_world` when writing)."""
+
+    vertices: np.ndarray  # (V, 3) float64, normalised coordinates
+    faces: np.ndarray  # (F, 3) int32, outward (counter-clockwise seen from outside)
+    colors: np.ndarray | None = None  # (V, 3) uint8
+    variance: np.ndarray | None = None  # (V,) float32 SDF variance beta_f^2
+    stats: dict[str, Any] = dc_field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------------
+# evaluation
+
+
+def field_device(field: Any) -> torch.device:
+    dev = getattr(field, "device", None)
+    if dev is not None:
+        return torch.device(dev)
+    params = getattr(field, "parameters", None)
+    if callable(params):
+        for p in params():
+            return p.device
+    return torch.device("cpu")
+
+
+class _Evaluator:
+    """Batched, gradient-free SDF evaluation of float64 numpy points; counts samples."""
+
+    def __init__(self, field: Any, batch: int):
+        self.field = field
+        self.batch = int(batch)
+        self.device = field_device(field)
+        self.count = 0
+
+    def __call__(self, pts: np.ndarray) -> np.ndarray:
+        out = np.empty(len(pts), dtype=np.float32)
+        with torch.no_grad():
+            for s in range(0, len(pts), self.batch):
+                x = torch.from_numpy(np.ascontiguousarray(pts[s : s + self.batch], dtype=np.float32)).to(self.device)
+                f = self.field.sdf(x).reshape(-1)
+                out[s : s + len(x)] = f.float().cpu().numpy()
+        self.count += len(pts)
+        return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# grid
+
+
+@dataclass
+class _Grid:
+    lo: np.ndarray
+    h: np.ndarray  # voxel size per axis
+    res: int
+
+    def points(self, idx: np.ndarray) -> np.ndarray:
+        """Grid index coordinates (may be fractional) -> normalised coordinates."""
+        return self.lo + np.asarray(idx, dtype=np.float64) * self.h
+
+    def half_diag(self, cells: float) -> float:
+        return 0.5 * cells * float(np.linalg.norm(self.h))
+
+
+def _coarse_size(res: int, block: int, coarse_cells: int) -> int:
+    """Largest power of two that divides `block` and still leaves >= coarse_cells cells per axis."""
+    s = 1
+    while block % (2 * s) == 0 and res / (2 * s) >= coarse_cells:
+        s *= 2
+    return s
+
+
+def _edge_keys(v_local: np.ndarray, origin: np.ndarray, R: int) -> np.ndarray:
+    """Key each marching-cubes vertex by the global grid edge it lies on (or grid point if exactly on one).
+
+    Marching cubes puts a vertex on a grid edge: two coordinates are exact integers, the third is
+    fractional. The key (axis, lower end point) is the same in both blocks sharing a seam. A vertex
+    within SNAP of a grid point (an SDF sample that is exactly 0) is snapped onto it in place, so all
+    blocks agree on it too.
+    """
+    v = v_local.astype(np.float64)
+    near = np.rint(v)
+    snap = np.abs(v - near) < SNAP
+    v[snap] = near[snap]
+    v_local[...] = v
+    fl = np.floor(v)
+    frac = v - fl
+    nonint = frac != 0
+    n_nonint = nonint.sum(axis=1)
+    axis = np.argmax(frac, axis=1)  # the fractional axis (largest frac if ever several)
+    base = fl.astype(np.int64) + origin[None, :]
+    lin = (base[:, 0] * R + base[:, 1]) * R + base[:, 2]
+    R3 = np.int64(R) ** 3
+    return np.where(n_nonint == 0, 3 * R3 + lin, axis.astype(np.int64) * R3 + lin)
+
+
+# ---------------------------------------------------------------------------------------------------
+# extraction
+
+
+def extract_mesh(
+    field: Any,
+    res: int = 2048,
+    bounds: tuple = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)),
+    block: int = 128,
+    colors: bool = True,
+    uncertainty: bool = True,
+    keep_largest: bool = False,
+    batch_points: int = 2**18,
+    margin: float = 2.0,
+    dense: bool = False,
+    coarse_cells: int = 64,
+    progress: bool = True,
+) -> MeshResult:
+    """Mesh the zero level set of `field.sdf` (any SDFField; SurfaceField for colours / variance)."""
+    cfg = MeshConfig(
+        res=res,
+        bounds=bounds,
+        block=block,
+        margin=margin,
+        coarse_cells=coarse_cells,
+        batch_points=batch_points,
+        dense=dense,
+        colors=colors,
+        uncertainty=uncertainty,
+        keep_largest=keep_largest,
+    )
+    return extract_mesh_config(field, cfg, progress=progress)
+
+
+def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> MeshResult:
+    cfg.validate()
+    if not callable(getattr(field, "sdf", None)):
+        raise ConfigError(f"{type(field).__name__} has no sdf(x) method; the mesher needs an SDFField")
+    if cfg.colors and not (callable(getattr(field, "color", None)) and callable(getattr(field, "sdf_grad", None))):
+        raise ConfigError(f"{type(field).__name__} has no color()/sdf_grad(); pass colors=False")
+    if cfg.uncertainty and not callable(getattr(field, "variance", None)):
+        raise ConfigError(f"{type(field).__name__} has no variance(); pass uncertainty=False")
+
+    from skimage.measure import marching_cubes
+
+    t0 = time.perf_counter()
+    res, block = int(cfg.res), int(cfg.block)
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in cfg.bounds)
+    grid = _Grid(lo=lo, h=(hi - lo) / res, res=res)
+    R = res + 1
+    ev = _Evaluator(field, cfg.batch_points)
+    nb = -(-res // block)  # blocks per axis
+
+    # ---- coarse stage: which blocks can hold surface ------------------------------------------------
+    S = 1 if cfg.dense else _coarse_size(res, block, cfg.coarse_cells)
+    if cfg.dense:
+        active_blocks = [tuple(b) for b in np.ndindex(nb, nb, nb)]
+        coarse_act = None
+        fmin, fmax = math.inf, -math.inf
+    else:
+        nc = -(-res // S)
+        ci = np.stack(np.meshgrid(*[np.arange(nc)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+        fc = ev(grid.points((ci + 0.5) * S)).reshape(nc, nc, nc)
+        fmin, fmax = float(fc.min()), float(fc.max())
+        coarse_act = np.abs(fc) <= cfg.margin * grid.half_diag(S)
+        per = block // S  # coarse cells per block edge
+        pad = nb * per - nc
+        padded = np.pad(coarse_act, ((0, pad),) * 3)
+        blk_any = padded.reshape(nb, per, nb, per, nb, per).any(axis=(1, 3, 5))
+        active_blocks = [tuple(b) for b in np.argwhere(blk_any)]
+    t_coarse = time.perf_counter() - t0
+
+    verts_parts: list[np.ndarray] = []
+    keys_parts: list[np.ndarray] = []
+    faces_parts: list[np.ndarray] = []
+    n_v = 0
+    n_crossing_blocks = 0
+
+    prog = make_progress(transient=False) if progress else None
+    task = None
+    if prog is not None:
+        prog.start()
+        task = prog.add_task(f"mesh {res}^3", total=len(active_blocks), status="")
+    try:
+        for b in active_blocks:
+            origin = np.asarray(b, dtype=np.int64) * block
+            n = np.minimum(block, res - origin)  # cells of this block per axis
+            if cfg.dense:
+                fine = None
+            else:
+                per = block // S
+                sub = coarse_act[
+                    b[0] * per : (b[0] + 1) * per, b[1] * per : (b[1] + 1) * per, b[2] * per : (b[2] + 1) * per
+                ]
+                cells = np.argwhere(sub).astype(np.int64)  # local, in units of s cells
+                s = S
+                while s > 2 and len(cells):
+                    cells = (cells[:, None, :] * 2 + OFF8[None]).reshape(-1, 3)
+                    s //= 2
+                    cells = cells[(cells * s < n).all(axis=1)]
+                    f = ev(grid.points(origin + (cells + 0.5) * s))
+                    cells = cells[np.abs(f) <= cfg.margin * grid.half_diag(s)]
+                if s == 2 and len(cells):
+                    cells = (cells[:, None, :] * 2 + OFF8[None]).reshape(-1, 3)
+                fine = cells[(cells < n).all(axis=1)]
+                if not len(fine):
+                    if prog is not None:
+                        prog.advance(task)
+                    continue
+
+            vol_shape = tuple(int(x) + 1 for x in n)
+            if fine is None:  # dense: every cell
+                need = np.ones(vol_shape, dtype=bool)
+                mask = None
+            else:
+                occ = np.zeros(tuple(int(x) for x in n), dtype=bool)
+                occ[fine[:, 0], fine[:, 1], fine[:, 2]] = True
+                need = np.zeros(vol_shape, dtype=bool)
+                for o in OFF8:
+                    need[o[0] : o[0] + n[0], o[1] : o[1] + n[1], o[2] : o[2] + n[2]] |= occ
+                mask = np.zeros(vol_shape, dtype=bool)
+                mask[1:, 1:, 1:] = occ  # scikit-image masks a cell by its upper corner
+            pidx = np.argwhere(need)
+            vals = ev(grid.points(origin + pidx))
+            fmin, fmax = min(fmin, float(vals.min())), max(fmax, float(vals.max()))
+            if not (vals.min() <= 0.0 < vals.max()):  # scikit-image counts f == 0 as inside
+                if prog is not None:
+                    prog.advance(task)
+                continue
+            vol = np.ones(vol_shape, dtype=np.float32)
+            vol[need] = vals
+            del need, vals, pidx
+            try:
+                v, fcs, _, _ = marching_cubes(vol, 0.0, mask=mask, allow_degenerate=True)
+            except (RuntimeError, ValueError):  # no cell of the mask crosses zero
+                v = np.empty((0, 3), np.float32)
+                fcs = np.empty((0, 3), np.int64)
+            del vol, mask
+            if len(fcs):
+                n_crossing_blocks += 1
+                v = v.astype(np.float64)
+                keys_parts.append(_edge_keys(v, origin, R))  # also snaps v onto grid points
+                verts_parts.append(v + origin[None, :])
+                faces_parts.append(fcs.astype(np.int64) + n_v)
+                n_v += len(v)
+            if prog is not None:
+                prog.update(task, advance=1, status=f"{n_v:,} verts  {ev.count / 1e6:.1f}M samples")
+    finally:
+        if prog is not None:
+            prog.stop()
+    t_blocks = time.perf_counter() - t0 - t_coarse
+
+    if not faces_parts:
+        lo_s = ",".join(f"{x:g}" for x in lo)
+        hi_s = ",".join(f"{x:g}" for x in hi)
+        if fmin > 0:
+            why = f"the SDF is positive everywhere sampled (min {fmin:.4g})"
+        elif fmax < 0:
+            why = f"the SDF is negative everywhere sampled (max {fmax:.4g})"
+        else:
+            why = f"no zero crossing was found on the {res}^3 grid"
+        raise NoSurfaceError(f"no surface inside the bounds ({lo_s}) .. ({hi_s}): {why}")
+
+    # ---- merge seam vertices by their grid-edge key --------------------------------------------------
+    keys = np.concatenate(keys_parts)
+    allv = np.concatenate(verts_parts)
+    faces = np.concatenate(faces_parts)
+    del keys_parts, verts_parts, faces_parts
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    del keys
+    verts_idx = allv[first]
+    del allv
+    faces = inverse.reshape(-1)[faces]
+    good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    faces = faces[good]
+    vertices = grid.points(verts_idx)
+    del verts_idx
+
+    n_before_largest = len(faces)
+    if cfg.keep_largest:
+        from .components import largest_component
+
+        vertices, faces = largest_component(vertices, faces)
+    faces = faces.astype(np.int32)
+    t_merge = time.perf_counter() - t0 - t_coarse - t_blocks
+
+    # ---- per-vertex attributes ----------------------------------------------------------------------
+    from .attributes import vertex_attributes
+
+    cols, var = vertex_attributes(field, vertices, colors=cfg.colors, uncertainty=cfg.uncertainty, batch=min(cfg.batch_points, 2**16), progress=progress)
+    t_total = time.perf_counter() - t0
+
+    stats = {
+        "res": res,
+        "block": block,
+        "mode": "dense" if cfg.dense else "narrow-band",
+        "coarse_cell": S,
+        "margin": cfg.margin,
+        "blocks_total": nb**3,
+        "blocks_active": len(active_blocks),
+        "blocks_with_surface": n_crossing_blocks,
+        "sdf_samples": int(ev.count),
+        "dense_samples": int(R) ** 3,
+        "vertices": int(len(vertices)),
+        "faces": int(len(faces)),
+        "faces_before_keep_largest": int(n_before_largest),
+        "seconds": round(t_total, 3),
+        "seconds_coarse": round(t_coarse, 3),
+        "seconds_blocks": round(t_blocks, 3),
+        "seconds_merge": round(t_merge, 3),
+        "seconds_attributes": round(t_total - t_coarse - t_blocks - t_merge, 3),
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "device": str(ev.device),
+    }
+    if ev.device.type == "cuda":
+        stats["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated(ev.device) / 2**20, 1)
+    return MeshResult(vertices=vertices, faces=faces, colors=cols, variance=var, stats=stats)
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (Linux reports KiB, macOS bytes)."""
+    import resource
+    import sys
+
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return r / 2**20 if sys.platform == "darwin" else r / 1024
+
+
+SDFCallable = Callable[[torch.Tensor], torch.Tensor]
+
+
+class CallableField:
+    """Wrap a bare `f(x) -> sdf` callable as an SDFField (for API users and tests)."""
+
+    def __init__(self, fn: SDFCallable, device: str | torch.device = "cpu"):
+        self.fn = fn
+        self.device = torch.device(device)
+
+    def sdf(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fn(x)

@@ -1,0 +1,103 @@
+"""AdamW that updates only the hash-grid rows a batch touched (lazy AdamW), and plain AdamW for the rest.
+
+Semantics, per parameter:
+- Dense gradient: standard decoupled AdamW (Loshchilov & Hutter), bit-for-bit the update of
+  `torch.optim.AdamW` (single-tensor path) with the same hyper-parameters.
+- Sparse gradient (`torch.sparse_coo_tensor`, e.g. from `HashGrid(impl="fast")`): only the rows present in
+  the gradient are updated. For those rows the update is exactly AdamW's (weight decay, moments, bias
+  correction). Rows absent from the gradient are left alone: their weights are NOT decayed and their
+  moments are NOT decayed (the instant-ngp / tiny-cuda-nn and `torch.optim.SparseAdam` convention). Bias
+  correction uses the parameter's step count (one per `step()` in which it had a gradient), not a per-row
+  count, again as tiny-cuda-nn and SparseAdam do. A row present with an all-zero gradient counts as touched.
+Why: a paper-size table has 67M entries and a batch touches a few percent of them; the dense update costs
+more than the rest of the step (METHOD.md, issue 2).
+
+State is tensors only (`step`, `exp_avg`, `exp_avg_sq`), so `state_dict()` saves with `torch.save` and loads
+with `torch.load(weights_only=True)`; a resumed optimizer continues bit-identically.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import torch
+from torch import Tensor
+
+from neudon_core.fields.hashgrid_sparse import sum_rows
+
+
+def _rows_and_values(grad: Tensor) -> tuple[Tensor, Tensor]:
+    """(distinct row ids, summed values) of a sparse gradient with one sparse dimension."""
+    if grad.sparse_dim() != 1:
+        raise ValueError("LazyAdamW: sparse gradients must have exactly one sparse (row) dimension")
+    rows, values = grad._indices()[0], grad._values()
+    if grad.is_coalesced():
+        return rows, values
+    # autograd's gradient accumulator drops the coalesced flag; strictly increasing rows are coalesced anyway
+    if rows.numel() < 2 or bool((rows[1:] > rows[:-1]).all()):
+        return rows, values
+    return sum_rows(rows, values)
+
+
+class LazyAdamW(torch.optim.Optimizer):
+    """Decoupled AdamW; sparse gradients update only their rows (see module docstring). Works with LR schedulers."""
+
+    def __init__(
+        self,
+        params: Iterable[Tensor] | Iterable[dict],
+        lr: float = 1e-3,
+        betas: tuple[float, float] = (0.9, 0.99),
+        eps: float = 1e-15,
+        weight_decay: float = 0.01,
+    ):
+        if lr < 0 or eps < 0 or weight_decay < 0:
+            raise ValueError(f"LazyAdamW: lr, eps and weight_decay must be >= 0 (got {lr}, {eps}, {weight_decay})")
+        if not (0.0 <= betas[0] < 1.0 and 0.0 <= betas[1] < 1.0):
+            raise ValueError(f"LazyAdamW: betas must be in [0, 1) (got {betas})")
+        super().__init__(params, dict(lr=lr, betas=tuple(betas), eps=eps, weight_decay=weight_decay))
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        loss = None
+        if closure is not None:
+            with torch.enable_grad():
+                loss = closure()
+        for group in self.param_groups:
+            lr, (beta1, beta2), eps, wd = group["lr"], group["betas"], group["eps"], group["weight_decay"]
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                state = self.state[p]
+                if not state:
+                    state["step"] = torch.tensor(0.0)
+                    state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                    state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["step"] += 1
+                step = state["step"].item()
+                bc1 = 1 - beta1**step
+                bc2_sqrt = (1 - beta2**step) ** 0.5
+                step_size = lr / bc1
+                if p.grad.is_sparse:
+                    rows, g = _rows_and_values(p.grad)
+                    self._update(p, rows, g, state, lr, beta1, beta2, eps, wd, step_size, bc2_sqrt)
+                else:
+                    self._update(p, None, p.grad, state, lr, beta1, beta2, eps, wd, step_size, bc2_sqrt)
+        return loss
+
+    @staticmethod
+    def _update(p, rows, g, state, lr, beta1, beta2, eps, wd, step_size, bc2_sqrt) -> None:
+        """AdamW on `p` (rows=None) or on `p[rows]` only, in the op order of torch's AdamW."""
+        m, v = state["exp_avg"], state["exp_avg_sq"]
+        if rows is None:
+            pr, mr, vr = p, m, v
+        else:
+            pr, mr, vr = p.index_select(0, rows), m.index_select(0, rows), v.index_select(0, rows)
+        pr.mul_(1 - lr * wd)
+        mr.lerp_(g, 1 - beta1)
+        vr.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+        denom = (vr.sqrt() / bc2_sqrt).add_(eps)
+        pr.addcdiv_(mr, denom, value=-step_size)
+        if rows is not None:
+            p.index_copy_(0, rows, pr)
+            m.index_copy_(0, rows, mr)
+            v.index_copy_(0, rows, vr)

@@ -1,0 +1,1 @@
+"""Human-facing outputs of the demo and benchmarks: mesh snapshots and markdown reports."""

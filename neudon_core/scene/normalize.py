@@ -1,0 +1,123 @@
+"""Scene normalisation: where the region of interest is, and the similarity that maps it into the unit volume.
+
+Objects and outdoor foregrounds go into the unit sphere, indoor rooms into the [-1, 1]^3 box (METHOD.md,
+"Coordinates"). Sources differ in what they give us (sparse points, masks, only cameras), so each estimate
+falls back gracefully: points > camera frusta.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from .model import KINDS, Camera, Normalization
+
+
+@dataclass
+class NormalizeConfig:
+    margin: float = 1.1  # the region's radius / half-extent is grown by this before mapping to unit size
+    object_percentile: float = 97.0  # robust extent of the sparse points around the focus (objects)
+    outdoor_percentile: float = 90.0  # foreground extent for outdoor scenes (background stays outside)
+    indoor_percentile: float = 1.0  # per-axis robust bounding box: [p, 100 - p] percentiles
+    min_points: int = 20  # fewer usable sparse points than this -> estimate from the camera frusta
+
+
+def optical_axes(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres (N,3) and unit viewing directions (N,3): the +z axis in OpenCV convention."""
+    c2w = np.stack([np.asarray(c.c2w, dtype=np.float64) for c in cameras])
+    d = c2w[:, :3, 2]
+    return c2w[:, :3, 3], d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def rays_focus(centers: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Least-squares point closest to all lines (o_i + t d_i): the point an orbit of cameras looks at.
+
+    Solves sum_i (I - d_i d_i^T) x = sum_i (I - d_i d_i^T) o_i. Nearly parallel axes (forward-facing captures)
+    make this ill-posed, so a tiny pull toward the camera centroid keeps it finite there.
+    """
+    P = np.eye(3)[None] - dirs[:, :, None] * dirs[:, None, :]
+    A = P.sum(0)
+    b = np.einsum("nij,nj->i", P, centers)
+    lam = 1e-6 * np.trace(A)
+    return np.linalg.solve(A + lam * np.eye(3), b + lam * centers.mean(0))
+
+
+def _half_fov(c: Camera) -> float:
+    """Half the smaller field of view: a sphere inside it is seen entirely by the camera."""
+    return float(min(np.arctan2(c.width / 2.0, c.fx), np.arctan2(c.height / 2.0, c.fy)))
+
+
+def frustum_radius(cameras: Sequence[Camera], center: np.ndarray) -> float:
+    """Largest sphere around `center` that every camera sees whole (when it looks at the centre)."""
+    r = [np.linalg.norm(c.center - center) * np.sin(_half_fov(c)) for c in cameras]
+    return float(np.min(r))
+
+
+def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
+    """Centre: focus of the optical axes. Radius: robust extent of the sparse points nearer than the cameras."""
+    o, d = optical_axes(cameras)
+    center = rays_focus(o, d)
+    cam_dist = np.linalg.norm(o - center, axis=1)
+    radius = None
+    if points is not None and len(points):
+        dist = np.linalg.norm(np.asarray(points, dtype=np.float64) - center, axis=1)
+        near = dist[dist < cam_dist.min()]
+        if near.size >= cfg.min_points:
+            radius = float(np.percentile(near, cfg.object_percentile))
+    if radius is None or radius <= 0:
+        radius = frustum_radius(cameras, center)
+    return Normalization(center=center, scale=1.0 / (radius * cfg.margin))
+
+
+def normalize_outdoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
+    """Foreground (what the cameras orbit) in the unit sphere; the rest is left to the background model."""
+    o, d = optical_axes(cameras)
+    center = rays_focus(o, d)
+    cam_dist = np.linalg.norm(o - center, axis=1)
+    radius = None
+    if points is not None and len(points):
+        dist = np.linalg.norm(np.asarray(points, dtype=np.float64) - center, axis=1)
+        near = dist[dist < np.median(cam_dist)]
+        if near.size >= cfg.min_points:
+            radius = float(np.percentile(near, cfg.outdoor_percentile))
+    if radius is None or radius <= 0:
+        radius = frustum_radius(cameras, center)
+    return Normalization(center=center, scale=1.0 / (radius * cfg.margin))
+
+
+def normalize_indoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
+    """Robust bounding box of the points (and the cameras, which stand inside the room) into [-1, 1]^3."""
+    o, _ = optical_axes(cameras)
+    if points is not None and len(points) >= cfg.min_points:
+        p = np.asarray(points, dtype=np.float64)
+        lo = np.minimum(np.percentile(p, cfg.indoor_percentile, axis=0), o.min(0))
+        hi = np.maximum(np.percentile(p, 100.0 - cfg.indoor_percentile, axis=0), o.max(0))
+    else:
+        # No geometry: the cameras' box grown by the typical viewing distance is all we can say.
+        lo, hi = o.min(0), o.max(0)
+        grow = max(float(np.linalg.norm(hi - lo)) * 0.25, 1e-3)
+        lo, hi = lo - grow, hi + grow
+    center = (lo + hi) / 2.0
+    half = float((hi - lo).max()) / 2.0
+    if not half > 0:
+        raise InputError("cannot normalise an indoor scene whose cameras and points all coincide")
+    return Normalization(center=center, scale=1.0 / (half * cfg.margin))
+
+
+def compute_normalization(
+    kind: str, cameras: Sequence[Camera], points: np.ndarray | None = None, cfg: NormalizeConfig | None = None
+) -> Normalization:
+    """Normalisation for a scene of `kind` ("object", "indoor", "outdoor") from its cameras and sparse points."""
+    cfg = cfg or NormalizeConfig()
+    if kind not in KINDS:
+        raise InputError(f"unknown scene kind {kind!r} (expected one of {', '.join(KINDS)})")
+    if len(cameras) == 0:
+        raise InputError("cannot normalise a scene without cameras")
+    fn = {"object": normalize_object, "indoor": normalize_indoor, "outdoor": normalize_outdoor}[kind]
+    n = fn(cameras, points, cfg)
+    if not (np.all(np.isfinite(n.center)) and np.isfinite(n.scale) and n.scale > 0):
+        raise InputError("normalisation failed: cameras are degenerate (all at one place or looking in parallel)")
+    return n

@@ -1,0 +1,205 @@
+"""What every reader shares: options, input checks that name the bad file, image/mask copies, the final write.
+
+Checks run before any output is written, so a bad input never leaves a half-made scene folder behind.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ...atomic import write_with
+from ...errors import InputError
+from ..images import IMAGE_EXTS, is_image_file
+from ..model import KINDS, Frame, Normalization, Scene
+from ..normalize import NormalizeConfig, compute_normalization
+
+IMAGES_DIR = "images"
+MASKS_DIR = "masks"
+MIN_IMAGES = 3
+
+
+@dataclass
+class ReaderOptions:
+    kind: str | None = None  # override the reader's default scene kind
+    test_every: int = 8  # every N-th frame (0, N, 2N, ...) is held out as split "test"; 0 = none
+    normalize: NormalizeConfig = field(default_factory=NormalizeConfig)
+    background: str = "white"  # RGBA sources are composited on this ("white", "black")
+    images: Path | None = None  # image folder when it is not where the format expects it
+
+    def scene_kind(self, default: str) -> str:
+        k = self.kind or default
+        if k not in KINDS:
+            raise InputError(f"unknown scene kind {k!r} (expected one of {', '.join(KINDS)})")
+        return k
+
+
+def assign_splits(n: int, test_every: int) -> list[str]:
+    """Deterministic hold-out (LLFF convention: frames 0, N, 2N, ... are test); always keeps training views."""
+    if test_every < 0:
+        raise InputError(f"--test-every must be >= 0, got {test_every}")
+    if test_every == 0 or n < 2:
+        return ["train"] * n
+    splits = ["test" if i % test_every == 0 else "train" for i in range(n)]
+    return splits if "train" in splits else ["train"] * n
+
+
+def require_dir(path: Path, what: str = "folder") -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: {what} does not exist")
+    if not path.is_dir():
+        raise InputError(f"{path}: expected a {what}, found a file")
+    return path
+
+
+def list_images(folder: Path) -> list[Path]:
+    """Image files of a folder (sorted by name); errors for a missing, empty or image-less folder."""
+    folder = require_dir(folder, "image folder")
+    entries = [p for p in folder.iterdir() if not p.name.startswith(".")]
+    if not entries:
+        raise InputError(f"{folder}: image folder is empty")
+    imgs = sorted((p for p in entries if is_image_file(p)), key=lambda p: p.name)
+    if not imgs:
+        raise InputError(f"{folder}: no image files (looked for {', '.join(IMAGE_EXTS)})")
+    return imgs
+
+
+def decode_check(path: Path) -> tuple[int, int]:
+    """Decode the whole file (a truncated JPEG still opens, only a full decode finds it); returns (w, h)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: image file is missing")
+    if path.suffix.lower() == ".exr":
+        from ..images import _imread
+
+        img = _imread(path, -1)
+        return int(img.shape[1]), int(img.shape[0])
+    try:
+        from PIL import Image, ImageFile
+
+        ImageFile.LOAD_TRUNCATED_IMAGES = False
+        with Image.open(path) as im:
+            im.load()
+            return int(im.width), int(im.height)
+    except Exception as e:  # PIL raises many types for broken files
+        raise InputError(f"{path}: unreadable or truncated image ({type(e).__name__})") from None
+
+
+def check_images(paths: Sequence[Path], same_size: bool = False, why: str = "") -> list[tuple[int, int]]:
+    """Fully decode every image; optionally require one size (formats with one global intrinsics block)."""
+    sizes = []
+    for p in paths:
+        wh = decode_check(p)
+        if same_size and sizes and wh != sizes[0]:
+            raise InputError(
+                f"{p}: image is {wh[0]}x{wh[1]} but {paths[0].name} is {sizes[0][0]}x{sizes[0][1]}{why}"
+            )
+        sizes.append(wh)
+    return sizes
+
+
+def require_count(n: int, where: Path, what: str = "images") -> None:
+    if n < MIN_IMAGES:
+        raise InputError(f"{where}: only {n} {what}, at least {MIN_IMAGES} are needed")
+
+
+def copy_file(src: Path, dst: Path) -> Path:
+    """Atomic copy (a crash never leaves a truncated image in the scene)."""
+    if Path(src).resolve() == Path(dst).resolve():
+        return Path(dst)
+    return write_with(dst, lambda tmp: shutil.copyfile(src, tmp))
+
+
+def write_mask(dst: Path, mask: np.ndarray) -> Path:
+    from ..images import write_image
+
+    return write_image(Path(dst), (np.asarray(mask, dtype=bool).astype(np.uint8) * 255))
+
+
+def composite(rgba: np.ndarray, background: str) -> np.ndarray:
+    """RGBA float -> RGB on a constant background (NeRF-synthetic convention: white)."""
+    bg = {"white": 1.0, "black": 0.0}.get(background)
+    if bg is None:
+        raise InputError(f"unknown background {background!r} (expected white or black)")
+    a = rgba[..., 3:4]
+    return rgba[..., :3] * a + bg * (1.0 - a)
+
+
+def scene_image_name(name: str, ext: str | None = None) -> str:
+    """Relative path inside the scene for an image called `name` in the source (sub-folders kept)."""
+    p = Path(name)
+    if ext is not None:
+        p = p.with_suffix(ext)
+    return (Path(IMAGES_DIR) / p).as_posix()
+
+
+def scene_mask_name(name: str) -> str:
+    return (Path(MASKS_DIR) / Path(name).with_suffix(".png")).as_posix()
+
+
+def finish_scene(
+    out: Path,
+    frames: list[Frame],
+    kind: str,
+    opts: ReaderOptions,
+    points: np.ndarray | None = None,
+    normalization: Normalization | None = None,
+    source: dict[str, Any] | None = None,
+    gt_mesh: str | None = None,
+    splits_fixed: bool = False,
+) -> Scene:
+    """Assign splits (unless the source set them), normalise, validate and write scene.json atomically."""
+    if not splits_fixed:
+        for f, s in zip(frames, assign_splits(len(frames), opts.test_every)):
+            f.split = s
+    if normalization is None:
+        normalization = compute_normalization(kind, [f.camera for f in frames], points, opts.normalize)
+    src = dict(source or {})
+    if points is not None:
+        src.setdefault("num_points", int(len(points)))
+    scene = Scene(root=Path(out), frames=frames, kind=kind, normalization=normalization, gt_mesh=gt_mesh, source=src)
+    scene.save()
+    return scene
+
+
+
+def run_tasks(fn, items: Sequence[Any], desc: str, workers: int = 2) -> list[Any]:
+    """Map `fn` over `items` with a rich bar; a few threads because decoding / remapping release the GIL."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ...progress import make_progress
+
+    out: list[Any] = [None] * len(items)
+    with make_progress(transient=True) as prog, ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        task = prog.add_task(desc, total=len(items), status="")
+        futs = {pool.submit(fn, it): i for i, it in enumerate(items)}
+        from concurrent.futures import as_completed
+
+        for fut in as_completed(futs):
+            out[futs[fut]] = fut.result()  # re-raises the first InputError with its message
+            prog.advance(task)
+    return out
+
+
+def orthonormal_c2w(m: Any, where: str) -> np.ndarray:
+    """4x4 c2w with its rotation snapped to the nearest rotation (float32 sources drift by ~1e-7)."""
+    from ..conventions import as_4x4
+
+    try:
+        c2w = as_4x4(np.asarray(m, dtype=np.float64))
+    except (ValueError, TypeError):
+        raise InputError(f"{where}: pose is not a 3x4 or 4x4 matrix") from None
+    if not np.all(np.isfinite(c2w)):
+        raise InputError(f"{where}: pose has non-finite values")
+    R = c2w[:3, :3]
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0:
+        raise InputError(f"{where}: pose rotation is not orthonormal (scaled or mirrored poses are not supported)")
+    u, _, vt = np.linalg.svd(R)
+    c2w[:3, :3] = u @ vt
+    c2w[3] = [0.0, 0.0, 0.0, 1.0]
+    return c2w

@@ -1,0 +1,371 @@
+"""Training configuration: dataclasses, the two profiles and the presets (METHOD.md, one value each).
+
+`paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller, so the demo object
+trains in minutes on 2 cores. Deviations of `cpu` from `paper` (sizes and schedules only):
+- grid 12 levels x 2 features, table 2^15, finest 512 (paper: 16 x 8, 2^19, 2048): ~9x fewer gathers;
+- MLPs 64 wide, colour 2 hidden layers (paper 256 / 4): CPU matmuls dominate otherwise;
+- proposal samples (64, 32) then 32 final (paper (256, 96) then 48);
+- N_mc kept at 10 (it is cheap: colours are not re-run per draw);
+- the global scale schedule anneals faster (0.1 -> 0.003 over the first 40% of the run) and all
+  learning rates decay exponentially to 5% (paper: steps x0.1 at 53%/80%): measured, a slowly annealed
+  VolSDF scale and a flat learning rate stall at CPU budgets;
+- numerical-gradient step U(0, 0.02) (paper U(0, 0.1)): at ~2k iterations there is no time to shrink a
+  0.1-smooth surface back to detail;
+- 3000 iterations (paper 300k); stage switch at half the run in both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..errors import ConfigError
+
+PROFILES = ("paper", "cpu")
+PRESETS = ("neudonatello", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus", "neuralangelo")
+
+
+@dataclass
+class GridConfig:
+    """Geometry hash grid (METHOD.md: Encoding)."""
+
+    n_levels: int = 16
+    n_features: int = 8
+    log2_table: int = 19
+    base_res: int = 32
+    finest_res: int = 2048
+    init_scale: float = 1e-4
+    impl: str = "auto"  # "auto" (shared encoding when present), "standin", "reference", "fast"
+
+
+@dataclass
+class ModelConfig:
+    geo_hidden: int = 256
+    z_dim: int = 256
+    sphere_radius: float = 0.5  # geometric init; indoor scenes use the inside-out sphere automatically
+    uncertainty: bool = True  # phi_u + Monte Carlo propagation (off in `baseline`)
+    unc_hidden: int = 256
+    unc_layers: int = 2
+    var_floor: float = 1e-6
+    var_init: float = 1e-4
+    color_hidden: int = 256
+    color_layers: int = 4
+    appearance_dim: int = 32
+    dir_freq: int = 4
+    scale_conditioning: str = "position+direction+uncertainty"
+    scale_floor: float = 1e-4
+    bg_levels: int = 8
+    bg_log2_table: int = 17
+    bg_finest: int = 512
+    bg_hidden: int = 64
+
+
+@dataclass
+class ProposalConfig:
+    enabled: bool = True
+    samples: tuple = (256, 96)  # proposal samples per level, coarse to fine
+    finest: tuple = (64, 256)
+    n_levels: int = 5
+    log2_table: int = 17
+    hidden: int = 16
+    n_final: int = 48
+    interlevel_weight: float = 1.0
+    lr: float = 1e-3
+
+
+@dataclass
+class RenderConfig:
+    n_mc: int = 10
+    density_stage1: str = "volsdf"  # volsdf | tuvr | neus
+    density_stage2: str = "tuvr"
+    fprime_min: float = 0.1  # |f'| clamp from below in TUVR
+    n_bg: int = 32  # background samples (outdoor), linear in disparity
+    background: str = "auto"  # auto: nerf++ for outdoor scenes, none otherwise
+    white_bg: bool = False  # masked object scenes: the colour behind the object (else estimated from images)
+
+
+@dataclass
+class LossConfig:
+    rgb: float = 1.0
+    nll: float = 0.01
+    nll_gamma: float = 0.5
+    nll_eps: float = 1e-3
+    eikonal: float = 0.01
+    bias: float = -1.0  # -1: by scene kind (outdoor 0.2, indoor ramp 0.001 -> 0.1, object 0.1)
+    bias_ramp: tuple = (0.001, 0.1)
+    bias_ramp_frac: float = 10_000 / 300_000
+    bias_eps: float = 5e-4
+    smooth: float = 0.005
+    smooth_eps: float = 0.01
+    smooth_points: int = 4096
+    lipschitz: float = 1e-5
+    curvature: float = 0.0  # Neuralangelo
+    mask: float = 0.1  # opacity vs mask BCE where masks are present
+    adaptive: bool = True  # uncertainty-adaptive weights on eikonal and smoothness (stage 2)
+    adaptive_stage1: bool = False
+    mu: float = 0.8
+    eta: float = 1.0
+    k: float = 10.0
+    tau: float = 0.5
+
+
+@dataclass
+class ScheduleConfig:
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    betas: tuple = (0.9, 0.99)
+    decay: str = "steps"  # steps (paper) | exp
+    decay_at: tuple = (160_000 / 300_000, 240_000 / 300_000)
+    decay_factor: float = 0.1
+    exp_final: float = 0.05  # lr multiplier at the end of the run for decay="exp"
+    warmup_frac: float = 500 / 300_000
+    bg_lr: tuple = (1e-2, 1e-4)
+    prop_decay_at: tuple = (0.5, 0.75, 0.9)
+    prop_decay_factor: float = 1.0 / 3.0
+    s_start: float = 0.1  # global scale schedule s_sched (caps s_u from above)
+    s_end: float = 1e-3
+    s_anneal_frac: float = 0.5
+    s_learned: bool = False  # VolSDF / NeuS: one learnable global scale instead of the schedule
+    coarse_to_fine: bool = False  # Neuralangelo level activation
+    c2f_levels_start: int = 4
+    c2f_frac: float = 0.5
+
+
+@dataclass
+class TrainConfig:
+    iters: int = 300_000
+    rays: int = 512
+    rays_stage2: int = 0  # 0: same as `rays` (Tanks and Temples profile uses 8192)
+    stage_switch: float = 0.5  # fraction of the run; >= 1 means single stage
+    grad_stage1: str = "numerical"  # numerical | analytic
+    grad_stage2: str = "analytic"
+    num_step_max: float = 0.1
+    num_step_min: float = 1.0 / (4 * 2048)
+    num_step_mode: str = "stochastic"  # stochastic (NeuRodin) | voxel (Neuralangelo: finest active level)
+    seed: int = 0
+    ckpt_every: int = 1000
+    preview_every: int = 2000
+    log_every: int = 50
+    preview_width: int = 128
+    eval_views: int = 3  # held-out views rendered for the final PSNR (0 = skip)
+    eval_width: int = 0  # 0: full size
+    nan_patience: int = 5
+    chunk: int = 1024  # rays per chunk when rendering whole images
+
+
+@dataclass
+class Config:
+    preset: str = "neudonatello"
+    profile: str = "paper"
+    grid: GridConfig = field(default_factory=GridConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    proposal: ProposalConfig = field(default_factory=ProposalConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "Config":
+        cfg = Config()
+        for key, value in _flatten(d).items():
+            _set(cfg, key, value, source="config.json")
+        return cfg
+
+
+# ---- profiles and presets ------------------------------------------------------------------------
+
+def _apply_cpu(cfg: Config) -> None:
+    g = cfg.grid
+    g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res = 12, 2, 15, 16, 512
+    m = cfg.model
+    m.geo_hidden = m.z_dim = m.unc_hidden = m.color_hidden = 64
+    m.color_layers = 2
+    m.appearance_dim = 8
+    m.bg_levels, m.bg_log2_table, m.bg_finest, m.bg_hidden = 6, 14, 128, 32
+    p = cfg.proposal
+    p.samples, p.finest, p.n_final, p.log2_table = (64, 32), (64, 128), 32, 14
+    s = cfg.schedule
+    s.decay, s.exp_final, s.warmup_frac = "exp", 0.05, 0.02
+    s.s_start, s.s_end, s.s_anneal_frac = 0.1, 3e-3, 0.4
+    t = cfg.train
+    t.iters, t.num_step_max, t.num_step_min = 3000, 0.02, 1.0 / (4 * 512)
+    t.ckpt_every, t.preview_every, t.log_every = 500, 1000, 25
+    t.chunk = 2048
+    cfg.loss.smooth_points = 1024
+    cfg.loss.bias_ramp_frac = 0.1
+
+
+def _apply_preset(cfg: Config, preset: str) -> None:
+    m, l, r, s, t = cfg.model, cfg.loss, cfg.render, cfg.schedule, cfg.train
+    if preset == "neudonatello":
+        return
+    if preset in ("position", "position+direction"):
+        m.scale_conditioning = preset
+    elif preset == "baseline":  # NeuRodin-like: exactly the uncertainty modules removed
+        m.uncertainty = False
+        l.adaptive = False
+        m.scale_conditioning = "position"
+    elif preset == "n":
+        l.adaptive = False
+        m.scale_conditioning = "position"
+    elif preset == "na":
+        m.scale_conditioning = "position"
+    elif preset in ("volsdf", "neus", "neuralangelo"):
+        m.uncertainty = False
+        l.adaptive = False
+        m.scale_conditioning = "global"
+        s.s_learned = True
+        t.stage_switch = 1.0
+        l.bias = 0.0
+        l.smooth = 0.0
+        l.lipschitz = 0.0
+        if preset == "volsdf":
+            r.density_stage1 = "volsdf"
+            t.grad_stage1 = "analytic"
+        elif preset == "neus":
+            r.density_stage1 = "neus"
+            t.grad_stage1 = "analytic"
+            s.s_start = 0.05  # NeuS: 1/s = inv_s starts at 20... as a scale, 0.05
+        else:
+            r.density_stage1 = "neus"
+            t.grad_stage1 = "numerical"
+            t.num_step_mode = "voxel"
+            s.coarse_to_fine = True
+            l.curvature = 5e-4
+    else:
+        raise ConfigError(f"unknown preset {preset!r} (expected one of {', '.join(PRESETS)})")
+
+
+def default_profile() -> str:
+    import torch
+
+    return "paper" if torch.cuda.is_available() else "cpu"
+
+
+def resolve_config(preset: str = "neudonatello", profile: str | None = None, iters: int | None = None,
+                   overrides: list[str] | None = None) -> Config:
+    """Preset + profile + --iters + `--set key=value` overrides -> a validated Config."""
+    profile = profile or default_profile()
+    if profile not in PROFILES:
+        raise ConfigError(f"unknown profile {profile!r} (expected one of {', '.join(PROFILES)})")
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r} (expected one of {', '.join(PRESETS)})")
+    cfg = Config(preset=preset, profile=profile)
+    if profile == "cpu":
+        _apply_cpu(cfg)
+    _apply_preset(cfg, preset)
+    if iters is not None:
+        if iters <= 0:
+            raise ConfigError(f"--iters must be positive, got {iters}")
+        cfg.train.iters = int(iters)
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value (e.g. loss.nll=0.02)")
+        key, value = item.split("=", 1)
+        _set(cfg, key.strip(), value.strip(), source="--set")
+    validate_config(cfg)
+    return cfg
+
+
+def validate_config(cfg: Config) -> None:
+    from ..fields.scale import CONDITIONINGS
+
+    if cfg.model.scale_conditioning not in CONDITIONINGS:
+        raise ConfigError(f"model.scale_conditioning must be one of {', '.join(CONDITIONINGS)}")
+    if "uncertainty" in cfg.model.scale_conditioning and not cfg.model.uncertainty:
+        raise ConfigError("model.scale_conditioning uses the uncertainty but model.uncertainty is off")
+    for k in ("density_stage1", "density_stage2"):
+        if getattr(cfg.render, k) not in ("volsdf", "tuvr", "neus"):
+            raise ConfigError(f"render.{k} must be volsdf, tuvr or neus")
+    for k in ("grad_stage1", "grad_stage2"):
+        if getattr(cfg.train, k) not in ("numerical", "analytic"):
+            raise ConfigError(f"train.{k} must be numerical or analytic")
+    if cfg.render.n_mc < 2 and cfg.model.uncertainty:
+        raise ConfigError("render.n_mc must be at least 2 (the sample variance needs two draws)")
+    if cfg.train.rays <= 0 or cfg.train.iters <= 0:
+        raise ConfigError("train.rays and train.iters must be positive")
+    if len(cfg.proposal.samples) != len(cfg.proposal.finest):
+        raise ConfigError("proposal.samples and proposal.finest need one entry per proposal level")
+
+
+# ---- key=value plumbing -----------------------------------------------------------------------------
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _keys(obj: Any, prefix: str = "") -> list[str]:
+    out = []
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        out += _keys(v, f"{prefix}{f.name}.") if dataclasses.is_dataclass(v) else [f"{prefix}{f.name}"]
+    return out
+
+
+def _set(cfg: Config, key: str, value: Any, source: str) -> None:
+    parts = key.split(".")
+    obj: Any = cfg
+    for p in parts[:-1]:
+        if not dataclasses.is_dataclass(obj) or not hasattr(obj, p):
+            raise ConfigError(f"{source}: unknown config key {key!r} (known: {', '.join(_keys(cfg))})")
+        obj = getattr(obj, p)
+    name = parts[-1]
+    fields = {f.name: f for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else {}
+    if name not in fields or dataclasses.is_dataclass(getattr(obj, name)):
+        raise ConfigError(f"{source}: unknown config key {key!r} (known: {', '.join(_keys(cfg))})")
+    current = getattr(obj, name)
+    try:
+        setattr(obj, name, _coerce(value, current))
+    except (ValueError, TypeError):
+        raise ConfigError(f"{source}: {key}={value!r} is not a valid {type(current).__name__}") from None
+
+
+def _coerce(value: Any, current: Any) -> Any:
+    if isinstance(current, bool):
+        if isinstance(value, bool):
+            return value
+        s = str(value).lower()
+        if s in ("1", "true", "yes", "on"):
+            return True
+        if s in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(value)
+    if isinstance(current, int):
+        if isinstance(value, float) and not value.is_integer():
+            raise ValueError(value)
+        return int(float(value)) if isinstance(value, str) and ("e" in value.lower() or "." in value) else int(value)
+    if isinstance(current, float):
+        return float(value)
+    if isinstance(current, tuple):
+        if isinstance(value, (list, tuple)):
+            seq = list(value)
+        else:
+            seq = [v for v in str(value).strip("()[] ").split(",") if v.strip()]
+        typ = type(current[0]) if current else float
+        return tuple(typ(float(v)) if typ is int else typ(v) for v in seq)
+    if isinstance(current, str):
+        return str(value)
+    return value
+
+
+def config_diff(a: Config, b: Config) -> dict[str, tuple[Any, Any]]:
+    """{key: (a value, b value)} for every leaf that differs (preset/profile names excluded)."""
+    fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())
+    return {k: (fa[k], fb.get(k)) for k in fa if k not in ("preset", "profile") and fa[k] != fb.get(k)}
+
+
+def _unused() -> typing.Any:  # keep typing import honest for type checkers
+    return None

@@ -1,0 +1,94 @@
+"""Training pixels of a scene as flat tensors, and random ray batches drawn from them."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..render.rays import camera_arrays, near_far_box, near_far_sphere, pixel_rays
+
+
+class RaySource:
+    """All training pixels (uint8 RGB, optional mask) of a scene, with per-image cameras on `device`."""
+
+    def __init__(self, scene, device: torch.device, split: str = "train"):
+        self.scene = scene
+        self.device = device
+        self.indices = scene.split_indices(split)
+        intr, c2w = camera_arrays(scene, self.indices)
+        self.intr = torch.tensor(intr, dtype=torch.float32, device=device)
+        self.c2w = torch.tensor(c2w, dtype=torch.float32, device=device)
+        rgbs, masks, sizes = [], [], []
+        have_masks = all(scene.frames[i].mask is not None for i in self.indices)
+        for i in self.indices:
+            img = scene.load_image(i)
+            rgbs.append(np.round(img.reshape(-1, 3) * 255).astype(np.uint8))
+            sizes.append((img.shape[1], img.shape[0]))
+            if have_masks:
+                masks.append(scene.load_mask(i).reshape(-1))
+        self.rgb = torch.from_numpy(np.concatenate(rgbs)).to(device)
+        self.mask = torch.from_numpy(np.concatenate(masks)).to(device) if have_masks else None
+        self.wh = torch.tensor(sizes, dtype=torch.long, device=device)
+        counts = self.wh[:, 0] * self.wh[:, 1]
+        self.offsets = torch.cat([torch.zeros(1, dtype=torch.long, device=device), torch.cumsum(counts, 0)])
+        self.n_pixels = int(self.offsets[-1])
+        self.bg_color = self._background_color()
+
+    def _background_color(self) -> torch.Tensor | None:
+        """Masked objects: the colour behind the object, the median of the masked-out pixels."""
+        if self.mask is None or self.scene.kind != "object":
+            return None
+        out = self.rgb[~self.mask]
+        if out.shape[0] == 0:
+            return None
+        sub = out[:: max(1, out.shape[0] // 200_000)].float() / 255.0
+        return sub.median(0).values.to(torch.float32)
+
+    def sample(self, n: int) -> dict:
+        """n random training rays (CPU RNG, so runs are identical across devices' RNG differences)."""
+        idx = torch.randint(self.n_pixels, (n,)).to(self.device)
+        return self.rays_for(idx)
+
+    def rays_for(self, idx: torch.Tensor) -> dict:
+        img = torch.searchsorted(self.offsets, idx, right=True) - 1
+        local = idx - self.offsets[img]
+        w = self.wh[img, 0]
+        px = (local % w).to(torch.float32) + 0.5
+        py = torch.div(local, w, rounding_mode="floor").to(torch.float32) + 0.5
+        o, d = pixel_rays(self.intr[img], self.c2w[img], px, py)
+        near, far = ray_bounds(self.scene.kind, o, d)
+        out = {"o": o, "d": d, "near": near, "far": far, "image_ids": img, "rgb": self.rgb[idx].float() / 255.0}
+        if self.mask is not None:
+            out["mask"] = self.mask[idx]
+        return out
+
+
+def ray_bounds(kind: str, o: torch.Tensor, d: torch.Tensor):
+    """Unit sphere for objects and outdoor foregrounds, [-1, 1]^3 box indoors."""
+    if kind == "indoor":
+        near, far, _ = near_far_box(o, d, 1.0)
+    else:
+        near, far, _ = near_far_sphere(o, d, 1.0)
+    return near, far
+
+
+def image_rays(scene, frame_index: int, device: torch.device, width: int = 0):
+    """All rays of one frame (optionally downsampled to `width`), plus the (H, W) shape and GT image."""
+    import cv2
+
+    cam = scene.frames[frame_index].camera
+    img = scene.load_image(frame_index)
+    sx = 1.0
+    if width and width < cam.width:
+        sx = width / cam.width
+        h = max(1, int(round(cam.height * sx)))
+        img = cv2.resize(img, (width, h), interpolation=cv2.INTER_AREA)
+    H, W = img.shape[:2]
+    sy = H / cam.height
+    intr = torch.tensor([[cam.fx * sx, cam.fy * sy, cam.cx * sx, cam.cy * sy]], dtype=torch.float32, device=device)
+    c2w = torch.tensor(scene.normalization.c2w_normalized(cam.c2w), dtype=torch.float32, device=device)[None]
+    yy, xx = torch.meshgrid(torch.arange(H, device=device), torch.arange(W, device=device), indexing="ij")
+    px, py = xx.reshape(-1).float() + 0.5, yy.reshape(-1).float() + 0.5
+    o, d = pixel_rays(intr.expand(px.shape[0], -1), c2w.expand(px.shape[0], -1, -1), px, py)
+    near, far = ray_bounds(scene.kind, o, d)
+    return {"o": o, "d": d, "near": near, "far": far}, (H, W), torch.from_numpy(img).to(device), c2w[0]

@@ -1,0 +1,59 @@
+"""Every loss of METHOD.md, one function each (equation numbers from the paper)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def rgb_l1(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    return (pred - gt).abs().mean()
+
+
+def beta_nll(pred: torch.Tensor, gt: torch.Tensor, var_c: torch.Tensor, gamma: float = 0.5,
+             eps: float = 1e-3) -> torch.Tensor:
+    """Eq. 8 (beta-NLL): sg(beta_C^gamma) * (|C - C_gt|_1 / (beta_C + eps) + log(beta_C + eps))."""
+    beta = torch.sqrt(var_c.clamp_min(0) + 1e-12)
+    err = (pred - gt).abs().mean(-1)
+    nll = err / (beta + eps) + torch.log(beta + eps)
+    return (beta.detach() ** gamma * nll).mean()
+
+
+def adaptive_weights(var: torch.Tensor, mu: float, eta: float, k: float, tau: float,
+                     ref: torch.Tensor | None = None) -> torch.Tensor:
+    """Supp. eq. 3: w = mu + eta / (1 + exp(-k (beta~ - tau))), beta~ = min-max of beta_f^2 (detached)."""
+    v = var.detach()
+    r = v if ref is None else ref.detach()
+    lo, hi = r.min(), r.max()
+    bt = ((v - lo) / (hi - lo + 1e-8)).clamp(0.0, 1.0)
+    return mu + eta * torch.sigmoid(k * (bt - tau))
+
+
+def eikonal(grad: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    e = (grad.norm(dim=-1) - 1.0) ** 2
+    return e.mean() if weights is None else (weights * e).mean()
+
+
+def bias_correction(f_after: torch.Tensor) -> torch.Tensor:
+    """Supp. eq. 5: mean over rays of max(f(r(t* + eps)), 0)."""
+    return torch.relu(f_after).mean()
+
+
+def smoothness(n0: torch.Tensor, n1: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Eq. 11: (n(x) . n(x + eps_t) - 1)^2 for unit normals."""
+    e = ((n0 * n1).sum(-1) - 1.0) ** 2
+    return e.mean() if weights is None else (weights * e).mean()
+
+
+def mask_bce(acc: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    a = acc.clamp(1e-4, 1 - 1e-4)
+    return torch.nn.functional.binary_cross_entropy(a, mask.to(a.dtype))
+
+
+def curvature(laplacian: torch.Tensor) -> torch.Tensor:
+    """Neuralangelo: mean |Laplacian of f|."""
+    return laplacian.abs().mean()
+
+
+def psnr(pred: torch.Tensor, gt: torch.Tensor) -> float:
+    mse = float(((pred - gt) ** 2).mean())
+    return float("inf") if mse <= 0 else -10.0 * torch.log10(torch.tensor(mse)).item()

@@ -1,0 +1,57 @@
+"""Step-dependent values, all as fractions of the run so shorter profiles scale (supp. A.2)."""
+
+from __future__ import annotations
+
+import math
+
+
+def _progress(cfg, step: int) -> float:
+    return min(max(step / max(cfg.train.iters, 1), 0.0), 1.0)
+
+
+def fg_lr(cfg, step: int) -> float:
+    """Networks and grid: warm-up, then steps x0.1 at 53% / 80% (paper) or exponential decay (cpu)."""
+    s, p = cfg.schedule, _progress(cfg, step)
+    warm = min(1.0, (p / s.warmup_frac)) if s.warmup_frac > 0 else 1.0
+    if s.decay == "exp":
+        return s.lr * warm * s.exp_final**p
+    n = sum(p >= a for a in s.decay_at)
+    return s.lr * warm * s.decay_factor**n
+
+
+def bg_lr(cfg, step: int) -> float:
+    a, b = cfg.schedule.bg_lr
+    return a * (b / a) ** _progress(cfg, step)
+
+
+def proposal_lr(cfg, step: int) -> float:
+    s, p = cfg.schedule, _progress(cfg, step)
+    return cfg.proposal.lr * s.prop_decay_factor ** sum(p >= a for a in s.prop_decay_at)
+
+
+def s_sched(cfg, step: int) -> float:
+    """Global scale cap: exponential anneal s_start -> s_end over the first s_anneal_frac of the run."""
+    s = cfg.schedule
+    t = min(1.0, _progress(cfg, step) / max(s.s_anneal_frac, 1e-9))
+    return s.s_start * (s.s_end / s.s_start) ** t
+
+
+def bias_weight(cfg, step: int, kind: str) -> float:
+    """Outdoor 0.2; indoor (and objects) ramp 0.001 -> 0.1 over the first 10k of 300k iterations."""
+    w = cfg.loss.bias
+    if w >= 0:
+        return w
+    if kind == "outdoor":
+        return 0.2
+    a, b = cfg.loss.bias_ramp
+    t = min(1.0, _progress(cfg, step) / max(cfg.loss.bias_ramp_frac, 1e-9))
+    return a + (b - a) * t
+
+
+def active_levels(cfg, step: int) -> int:
+    """Neuralangelo coarse-to-fine level activation."""
+    s, L = cfg.schedule, cfg.grid.n_levels
+    if not s.coarse_to_fine:
+        return L
+    t = min(1.0, _progress(cfg, step) / max(s.c2f_frac, 1e-9))
+    return int(min(L, s.c2f_levels_start + math.floor((L - s.c2f_levels_start) * t)))

@@ -1,0 +1,412 @@
+"""The training loop of one run: both stages, schedules, losses, NaN guard, checkpoints, previews, log."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .. import runs
+from ..atomic import write_json, write_text
+from ..device import pick_device
+from ..errors import InputError, TrainingError
+from ..fields.fieldset import FieldSet
+from ..progress import console, make_progress
+from ..render.renderer import RenderState, render_rays
+from ..scene.model import Scene
+from . import losses as L
+from . import schedules as S
+from .checkpoint import check_same_config, load_checkpoint, save_checkpoint, set_rng_state
+from .config import Config
+from .data import RaySource, image_rays
+from .stages import stage_at, stage_settings
+
+
+@dataclass
+class FitResult:
+    run_dir: Path
+    step: int
+    status: str  # done | stopped | interrupted
+    wall_s: float
+    s_per_it: float
+    psnr_test: float | None = None
+    last: dict[str, float] = field(default_factory=dict)
+
+
+class Trainer:
+    """Holds the fields, optimiser and data of one run; `step()` does one iteration."""
+
+    def __init__(self, scene: Scene, cfg: Config, device: torch.device):
+        self.scene, self.cfg, self.device = scene, cfg, device
+        torch.manual_seed(cfg.train.seed)
+        self.data = RaySource(scene, device)
+        self.fields = FieldSet(cfg, len(self.data.indices), scene.kind).to(device)
+        f = self.fields
+        fg = [*f.geometry.parameters(), *f.color.parameters(), *f.scale.parameters()]
+        if f.uncertainty is not None:
+            fg += list(f.uncertainty.parameters())
+        groups = [{"params": fg, "name": "fg"}]
+        if f.background is not None:
+            groups.append({"params": list(f.background.parameters()), "name": "bg"})
+        if len(f.proposals):
+            groups.append({"params": list(f.proposals.parameters()), "name": "prop"})
+        sc = cfg.schedule
+        self.optimizer = _make_optimizer(groups, sc)
+        self.stage = 0
+        self.step_i = 0
+        self.nan_run = 0
+
+    # ---- stage and schedules ---------------------------------------------------------------------
+    def apply_stage(self, stage: int) -> None:
+        if stage == self.stage:
+            return
+        self.stage = stage
+        frozen = stage_settings(self.cfg, stage)["uncertainty_frozen"]
+        if self.fields.uncertainty is not None:
+            self.fields.uncertainty.requires_grad_(not frozen)
+            if frozen:
+                for p in self.fields.uncertainty.parameters():
+                    p.grad = None
+
+    def render_state(self, step: int, training: bool = True) -> RenderState:
+        cfg = self.cfg
+        set_ = stage_settings(cfg, stage_at(cfg, step))
+        fixed = 0.0
+        if cfg.train.num_step_mode == "voxel":
+            n = S.active_levels(cfg, step)
+            g = cfg.grid
+            growth = math.exp((math.log(g.finest_res) - math.log(g.base_res)) / max(g.n_levels - 1, 1))
+            fixed = max(2.0 / (g.base_res * growth ** (n - 1)), cfg.train.num_step_min)
+        return RenderState(
+            stage=stage_at(cfg, step), density=set_["density"], grad_mode=set_["grad_mode"],
+            s_sched=S.s_sched(cfg, step), mc=training and set_["nll"] > 0, training=training,
+            num_step_max=cfg.train.num_step_max, num_step_min=cfg.train.num_step_min, num_step_fixed=fixed,
+            laplacian=training and cfg.loss.curvature > 0 and set_["grad_mode"] == "numerical",
+            fprime_min=cfg.render.fprime_min, n_mc=cfg.render.n_mc, s_learned=cfg.schedule.s_learned)
+
+    def set_lrs(self, step: int) -> dict[str, float]:
+        lrs = {"fg": S.fg_lr(self.cfg, step), "bg": S.bg_lr(self.cfg, step), "prop": S.proposal_lr(self.cfg, step)}
+        for g in self.optimizer.param_groups:
+            g["lr"] = lrs[g["name"]]
+        return {k: v for k, v in lrs.items() if any(g["name"] == k for g in self.optimizer.param_groups)}
+
+    # ---- one iteration ----------------------------------------------------------------------------
+    def losses(self, batch: dict, out: dict, step: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        cfg, lc = self.cfg, self.cfg.loss
+        st = stage_settings(cfg, stage_at(cfg, step))
+        parts: dict[str, tuple[float, torch.Tensor]] = {}
+        parts["rgb"] = (lc.rgb, L.rgb_l1(out["rgb"], batch["rgb"]))
+        var = out["var"]
+        w_adapt = None
+        if st["adaptive"] and var is not None:
+            w_adapt = L.adaptive_weights(var, lc.mu, lc.eta, lc.k, lc.tau)
+        parts["eikonal"] = (lc.eikonal, L.eikonal(out["grad"], w_adapt))
+        if st["nll"] > 0 and "rgb_var" in out:
+            parts["nll"] = (st["nll"], L.beta_nll(out["rgb"], batch["rgb"], out["rgb_var"], lc.nll_gamma, lc.nll_eps))
+        o, d = batch["o"], batch["d"]
+        valid = batch["mask"] if "mask" in batch else None
+        if st["bias"]:
+            wb = S.bias_weight(cfg, step, self.scene.kind)
+            if wb > 0:
+                xb = o + d * (out["t_star"].detach() + lc.bias_eps)[:, None]
+                fb = self.fields.geometry.sdf(xb)
+                if valid is None and self.scene.kind == "object":
+                    valid = out["acc"].detach() > 0.5
+                fb = fb[valid] if valid is not None else fb
+                if fb.numel():
+                    parts["bias"] = (wb, L.bias_correction(fb))
+        if st["smooth"] > 0:
+            parts["smooth"] = (st["smooth"], self._smoothness(o, d, out, st["adaptive"]))
+        if st["lipschitz"] > 0:
+            parts["lipschitz"] = (st["lipschitz"], self.fields.color.lipschitz_loss())
+        if "interlevel" in out:
+            parts["interlevel"] = (cfg.proposal.interlevel_weight, out["interlevel"])
+        if lc.curvature > 0 and out["laplacian"] is not None:
+            parts["curvature"] = (lc.curvature, L.curvature(out["laplacian"]))
+        if lc.mask > 0 and "mask" in batch:
+            parts["mask"] = (lc.mask, L.mask_bce(out["acc"], batch["mask"]))
+        total = sum(w * v for w, v in parts.values())
+        return total, {k: v for k, (_, v) in parts.items()}
+
+    def _smoothness(self, o, d, out, adaptive: bool) -> torch.Tensor:
+        """Eq. 11 at the ray surface points (argmax of the weights), analytic normals."""
+        lc = self.cfg.loss
+        x = (o + d * out["t_star"].detach()[:, None]).detach()
+        if x.shape[0] > lc.smooth_points:
+            x = x[torch.randperm(x.shape[0], device=x.device)[: lc.smooth_points]]
+        geo = self.fields.geometry
+        _, _, feats, g0 = geo.forward_with_grad(x)
+        n0 = F.normalize(g0, dim=-1)
+        tang = F.normalize(torch.cross(n0.detach(), torch.randn_like(x), dim=-1), dim=-1)
+        _, _, _, g1 = geo.forward_with_grad(x + lc.smooth_eps * tang)
+        w = None
+        if adaptive and self.fields.uncertainty is not None and out["var"] is not None:
+            with torch.no_grad():
+                v = self.fields.variance(x, feats)
+            w = L.adaptive_weights(v, lc.mu, lc.eta, lc.k, lc.tau, ref=out["var"])
+        return L.smoothness(n0, F.normalize(g1, dim=-1), w)
+
+    def step(self) -> dict[str, Any]:
+        """One iteration at self.step_i; returns scalars for the log (skipped=True on NaN/inf)."""
+        step = self.step_i
+        cfg = self.cfg
+        self.apply_stage(stage_at(cfg, step))
+        lrs = self.set_lrs(step)
+        if cfg.schedule.coarse_to_fine and hasattr(self.fields.geometry.grid, "level_mask"):
+            self.fields.geometry.grid.level_mask(S.active_levels(cfg, step))
+        n_rays = cfg.train.rays_stage2 if (self.stage == 2 and cfg.train.rays_stage2 > 0) else cfg.train.rays
+        batch = self.data.sample(n_rays)
+        st = self.render_state(step)
+        out = render_rays(self.fields, batch["o"], batch["d"], batch["near"], batch["far"], batch["image_ids"], st,
+                          cfg, self.data.bg_color)
+        total, parts = self.losses(batch, out, step)
+        self.optimizer.zero_grad(set_to_none=True)
+        ok = bool(torch.isfinite(total))
+        if ok:
+            total.backward()
+            ok = _grads_finite(self.optimizer)
+        rec: dict[str, Any] = {"step": step + 1, "stage": self.stage}
+        if not ok:
+            self.optimizer.zero_grad(set_to_none=True)
+            self.nan_run += 1
+            rec["skipped"] = True
+        else:
+            self.optimizer.step()
+            self.nan_run = 0
+            with torch.no_grad():
+                rec["psnr"] = L.psnr(out["rgb"].detach(), batch["rgb"])
+        rec["loss"] = float(total.detach())
+        rec.update({k: float(v.detach()) for k, v in parts.items()})
+        rec.update({f"lr_{k}": v for k, v in lrs.items()})
+        rec["s_sched"] = st.s_sched
+        rec["s_mean"] = float(out["scale"].detach().mean())
+        if out["var"] is not None:
+            rec["var_mean"] = float(out["var"].detach().mean())
+        self.step_i += 1
+        return rec
+
+    # ---- whole images ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def render_image(self, frame_index: int, width: int = 0) -> dict[str, np.ndarray]:
+        """RGB, depth, normal, SDF-variance and scale maps of one frame (mean appearance embedding)."""
+        rays, (H, W), gt, c2w = image_rays(self.scene, frame_index, self.device, width)
+        st = self.render_state(self.step_i, training=False)
+        keys = ("rgb", "depth", "normal", "acc", "var_map", "scale_map")
+        acc: dict[str, list] = {k: [] for k in keys}
+        n = rays["o"].shape[0]
+        for i in range(0, n, self.cfg.train.chunk):
+            sl = slice(i, i + self.cfg.train.chunk)
+            out = render_rays(self.fields, rays["o"][sl], rays["d"][sl], rays["near"][sl], rays["far"][sl], None, st,
+                              self.cfg, self.data.bg_color)
+            for k in keys:
+                if k in out:
+                    acc[k].append(out[k])
+        res = {k: torch.cat(v).reshape(H, W, -1).squeeze(-1).cpu().numpy() for k, v in acc.items() if v}
+        # normals in camera axes read better (x right, y down, z forward)
+        nrm = torch.from_numpy(res["normal"]).to(self.device).reshape(-1, 3) @ c2w[:3, :3]
+        res["normal_cam"] = nrm.reshape(H, W, 3).cpu().numpy()
+        res["gt"] = gt.cpu().numpy()
+        return res
+
+    def evaluate(self, n_views: int, width: int = 0) -> float | None:
+        test = self.scene.split_indices("test")
+        if not test or n_views <= 0:
+            return None
+        pick = [test[int(round(i))] for i in np.linspace(0, len(test) - 1, min(n_views, len(test)))]
+        rng = torch.get_rng_state()
+        mses = []
+        for i in pick:
+            r = self.render_image(i, width)
+            mses.append(float(((np.clip(r["rgb"], 0, 1) - r["gt"]) ** 2).mean()))
+        torch.set_rng_state(rng)
+        return float(np.mean([-10 * math.log10(max(m, 1e-12)) for m in mses]))
+
+    def state_extra(self) -> dict[str, Any]:
+        return {"nan_run": self.nan_run}
+
+
+def _make_optimizer(groups, sc) -> torch.optim.Optimizer:
+    """LazyAdamW (sparse hash-grid rows updated lazily, dense params exactly AdamW) when present."""
+    try:
+        from ..optim import LazyAdamW
+    except ImportError:
+        return torch.optim.AdamW(groups, lr=sc.lr, betas=tuple(sc.betas), eps=1e-15, weight_decay=sc.weight_decay)
+    return LazyAdamW(groups, lr=sc.lr, betas=tuple(sc.betas), eps=1e-15, weight_decay=sc.weight_decay)
+
+
+def _grads_finite(opt: torch.optim.Optimizer) -> bool:
+    flags = []
+    for g in opt.param_groups:
+        for p in g["params"]:
+            if p.grad is None:
+                continue
+            v = p.grad._values() if p.grad.is_sparse else p.grad
+            flags.append(torch.isfinite(v).all())
+    return bool(torch.stack(flags).all()) if flags else True
+
+
+# ---- the run folder ---------------------------------------------------------------------------------
+
+class _Interrupt:
+    """Ctrl-C sets a flag; the loop stops after the current step, so the checkpoint is a clean state."""
+
+    def __init__(self) -> None:
+        self.hit = False
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.getsignal(signal.SIGINT)
+
+            def handler(signum, frame):
+                if self.hit:  # second Ctrl-C: stop now
+                    raise KeyboardInterrupt
+                self.hit = True
+
+            signal.signal(signal.SIGINT, handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def _write_info(run_dir: Path, scene: Scene, cfg: Config, step: int, status: str, **extra) -> None:
+    info = {"scene": str(Path(scene.root).resolve()), "preset": cfg.preset, "profile": cfg.profile, "step": step,
+            "iters": cfg.train.iters, "status": status, **extra}
+    write_json(run_dir / runs.RUN_INFO, info)
+
+
+def _trim_log(run_dir: Path, step: int) -> None:
+    p = run_dir / runs.LOG
+    if not p.is_file():
+        return
+    keep = []
+    for line in p.read_text().splitlines():
+        try:
+            if json.loads(line).get("step", 0) <= step:
+                keep.append(line)
+        except json.JSONDecodeError:
+            continue
+    write_text(p, "".join(k + "\n" for k in keep))
+
+
+def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None, resume: bool = False,
+        stop_at: int | None = None, device: str | None = None, show_progress: bool = True) -> FitResult:
+    """Train (or resume) one run. `stop_at` ends after that step with a checkpoint (status 'stopped')."""
+    from .previews import save_preview
+
+    run_dir = Path(run_dir)
+    dev = pick_device(device)
+    ck = None
+    if resume:
+        runs.check_run(run_dir)
+        saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
+        cfg = saved if config is None else config
+        ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
+        check_same_config(runs.checkpoint_path(run_dir), ck, cfg)
+    else:
+        if config is None:
+            raise InputError("fit: a config is needed for a new run")
+        cfg = config
+        if runs.checkpoint_path(run_dir).is_file():
+            raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
+    scene = Scene.load(scene_dir)
+    trainer = Trainer(scene, cfg, dev)
+    if ck is not None:
+        try:
+            trainer.fields.load_state_dict(ck["fields"])
+            trainer.optimizer.load_state_dict(ck["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as e:
+            raise InputError(f"{runs.checkpoint_path(run_dir)}: checkpoint does not fit this scene/config ({str(e).splitlines()[0][:120]})") from None
+        trainer.step_i = int(ck["step"])
+        trainer.apply_stage(stage_at(cfg, trainer.step_i))
+        set_rng_state(ck["rng"])
+        _trim_log(run_dir, trainer.step_i)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json(run_dir / runs.CONFIG, cfg.to_dict())
+    end = cfg.train.iters if stop_at is None else min(cfg.train.iters, stop_at)
+    tc = cfg.train
+    ckpt = runs.checkpoint_path(run_dir)
+    preview_frame = (scene.split_indices("test") or scene.split_indices("train"))[0]
+
+    def save(status: str, **extra) -> None:
+        save_checkpoint(ckpt, trainer.fields, trainer.optimizer, trainer.step_i, cfg, trainer.state_extra())
+        _write_info(run_dir, scene, cfg, trainer.step_i, status, **extra)
+
+    _write_info(run_dir, scene, cfg, trainer.step_i, "running", device=str(dev))
+    t0 = time.perf_counter()
+    start_step = trainer.step_i
+    times: list[float] = []
+    last: dict[str, Any] = {}
+    status = "done"
+    progress = make_progress() if show_progress else None
+    with _Interrupt() as intr, (progress if progress is not None else _Null()):
+        task = progress.add_task("fit", total=tc.iters, completed=trainer.step_i, status="") if progress else None
+        log = open(run_dir / runs.LOG, "a")
+        try:
+            while trainer.step_i < end:
+                ts = time.perf_counter()
+                rec = trainer.step()
+                dt = time.perf_counter() - ts
+                times.append(dt)
+                rec["s_it"] = dt
+                last = rec
+                if rec.get("skipped"):
+                    log.write(json.dumps({"step": rec["step"], "skipped": True, "reason": "non-finite loss or gradient"}) + "\n")
+                    log.flush()
+                    if trainer.nan_run >= tc.nan_patience:
+                        raise TrainingError(
+                            f"{run_dir}: {trainer.nan_run} consecutive steps gave NaN/inf (last at step {rec['step']}); "
+                            f"stopped; the last good checkpoint {ckpt} is intact")
+                s = trainer.step_i
+                if s % tc.log_every == 0 or s == end:
+                    window = times[-tc.log_every:]
+                    rec["s_it"] = float(np.mean(window))
+                    log.write(json.dumps(rec) + "\n")
+                    log.flush()
+                if progress is not None:
+                    progress.update(task, completed=s, status=f"stage {rec['stage']} loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.2f}")
+                if tc.preview_every > 0 and s % tc.preview_every == 0 and s < cfg.train.iters:
+                    save_preview(trainer, run_dir, preview_frame)
+                if s % tc.ckpt_every == 0 and s < end:
+                    save("running")
+                if intr.hit:
+                    status = "interrupted"
+                    break
+        finally:
+            log.close()
+    if status == "interrupted":
+        save("interrupted")
+        console.print(f"[yellow]interrupted at step {trainer.step_i}; checkpoint saved to {ckpt}[/]")
+        raise KeyboardInterrupt
+    wall = time.perf_counter() - t0
+    spi = float(np.mean(times)) if times else 0.0
+    if trainer.step_i < cfg.train.iters:
+        save("stopped")
+        return FitResult(run_dir, trainer.step_i, "stopped", wall, spi, None, last)
+    save("evaluating")
+    psnr = trainer.evaluate(tc.eval_views, tc.eval_width)
+    if tc.preview_every > 0:
+        save_preview(trainer, run_dir, preview_frame)
+    _write_info(run_dir, scene, cfg, trainer.step_i, "done", psnr_test=psnr, s_per_it=spi,
+                train_wall_s=wall, steps_this_session=trainer.step_i - start_step)
+    return FitResult(run_dir, trainer.step_i, "done", wall, spi, psnr, last)
+
+
+class _Null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False

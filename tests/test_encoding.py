@@ -1,0 +1,207 @@
+"""Hash grid: layout, interpolation, and the fast (sparse-gradient) path against the dense reference."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from neudon_core.errors import ConfigError
+from neudon_core.fields.encoding import PRIMES, HashGrid, HashGridConfig, parameter_groups
+
+SMALL = HashGridConfig(n_levels=5, n_features=3, log2_table=11, base_res=4, finest_res=64, init_scale=0.5)
+
+
+def pair(cfg: HashGridConfig = SMALL, dtype=torch.float32):
+    torch.manual_seed(1)
+    fast = HashGrid(cfg, "fast").to(dtype)
+    ref = HashGrid(cfg, "reference").to(dtype)
+    ref.load_state_dict(fast.state_dict())
+    return fast, ref
+
+
+def random_points(n: int, dtype=torch.float32) -> torch.Tensor:
+    g = torch.Generator().manual_seed(2)
+    return (torch.rand(n, 3, generator=g, dtype=dtype) * 2.2 - 1.1)  # some outside the box (clamped)
+
+
+def ray_points(n_rays: int, n_samples: int, dtype=torch.float32) -> torch.Tensor:
+    """Spatially coherent samples: points along rays, as the renderer produces them."""
+    g = torch.Generator().manual_seed(3)
+    o = torch.randn(n_rays, 3, generator=g, dtype=dtype)
+    o = 1.5 * o / o.norm(dim=1, keepdim=True)
+    d = -o + 0.3 * torch.randn(n_rays, 3, generator=g, dtype=dtype)
+    d = d / d.norm(dim=1, keepdim=True)
+    t = torch.linspace(0.2, 2.8, n_samples, dtype=dtype)
+    return (o[:, None] + t[None, :, None] * d[:, None]).reshape(-1, 3)
+
+
+def rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    a = a.to_dense() if a.is_sparse else a
+    b = b.to_dense() if b.is_sparse else b
+    return ((a - b).norm() / b.norm().clamp_min(1e-30)).item()
+
+
+def test_paper_layout():
+    cfg = HashGridConfig.paper()
+    g = HashGrid(cfg, "reference")
+    res = g.resolutions
+    assert res[0] == 32 and res[-1] == 2048 and len(res) == 16
+    assert all(b > a for a, b in zip(res, res[1:]))
+    for r, size, hashed in zip(res, g.sizes, g.hashed):
+        assert hashed == ((r + 1) ** 3 > 2**19)
+        assert size == (2**19 if hashed else (r + 1) ** 3)
+    assert g.out_dim == 128
+    assert g.table.abs().max().item() <= 1e-4
+
+
+def test_bad_config_is_a_config_error():
+    with pytest.raises(ConfigError):
+        HashGrid(HashGridConfig(finest_res=8, base_res=16))
+    with pytest.raises(ConfigError):
+        HashGrid(SMALL, impl="cuda-magic")
+
+
+def test_interpolation_reproduces_linear_function_on_dense_level():
+    """A dense level whose table holds a linear function of the vertex position interpolates it exactly."""
+    cfg = HashGridConfig(n_levels=1, n_features=1, log2_table=12, base_res=8, finest_res=8)
+    g = HashGrid(cfg, "reference").double()
+    r = 8
+    ijk = torch.stack(torch.meshgrid(*[torch.arange(r + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    flat = ijk[:, 0] + ijk[:, 1] * (r + 1) + ijk[:, 2] * (r + 1) ** 2
+    xyz = ijk.double() / r * 2 - 1
+    a = torch.tensor([0.3, -1.2, 0.7], dtype=torch.float64)
+    with torch.no_grad():
+        g.table[flat, 0] = xyz @ a + 0.25
+    x = random_points(200, torch.float64).clamp(-1, 1)
+    assert torch.allclose(g(x)[:, 0], x @ a + 0.25, atol=1e-12)
+    _, jac = g.forward_with_jacobian(x)
+    assert torch.allclose(jac[:, 0, :], a.expand(200, 3), atol=1e-10)
+
+
+def test_hashed_level_uses_the_prime_hash():
+    cfg = HashGridConfig(n_levels=1, n_features=1, log2_table=8, base_res=16, finest_res=16)
+    g = HashGrid(cfg, "reference").double()
+    assert g.hashed == [True]
+    i, j, k = 5, 11, 3
+    row = ((i * PRIMES[0]) ^ (j * PRIMES[1]) ^ (k * PRIMES[2])) % 2**8
+    with torch.no_grad():
+        g.table.zero_()
+        g.table[row, 0] = 1.0
+    x = torch.tensor([[i, j, k]], dtype=torch.float64) / 16 * 2 - 1  # exactly on the vertex
+    assert g(x)[0, 0].item() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("points", ["random", "rays"])
+def test_fast_matches_reference_first_and_second_order(points):
+    fast, ref = pair()
+    x0 = random_points(3000) if points == "random" else ray_points(64, 48)
+    w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(4))
+    results = {}
+    for name, m in (("fast", fast), ("ref", ref)):
+        x = x0.clone().requires_grad_()
+        y = m(x)
+        (gx,) = torch.autograd.grad((y @ w).sin().sum(), x, create_graph=True)
+        loss = (y @ w).square().mean() + (gx.norm(dim=1) - 1).square().mean()
+        gt, gxx = torch.autograd.grad(loss, [m.table, x])
+        results[name] = dict(y=y.detach(), gx=gx.detach(), gt=gt, gxx=gxx)
+    assert results["fast"]["gt"].is_sparse and not results["ref"]["gt"].is_sparse
+    for key in ("y", "gx", "gt", "gxx"):
+        assert rel(results["fast"][key], results["ref"][key]) < 1e-5, key
+    assert results["ref"]["gxx"].abs().sum() > 0  # the second-order term is really there
+
+
+def test_sparse_gradient_holds_only_touched_rows():
+    fast, ref = pair()
+    x = ray_points(8, 16)
+    fast(x).sum().backward()
+    g = fast.table.grad
+    assert g.is_sparse
+    rows = g._indices()[0]
+    assert bool((rows[1:] > rows[:-1]).all())  # distinct and sorted: already coalesced
+    n_rows = rows.numel()
+    assert 0 < n_rows <= x.shape[0] * SMALL.n_levels * 8
+    assert n_rows < fast.table.shape[0] / 2
+    ref(x).sum().backward()
+    touched = ref.table.grad.abs().sum(1) > 0
+    assert set(g._indices()[0].tolist()) >= set(touched.nonzero()[:, 0].tolist())
+
+
+def test_jacobian_matches_autograd_and_trains_the_table():
+    fast, ref = pair(dtype=torch.float64)
+    x = random_points(500, torch.float64).clamp(-0.99, 0.99)
+    feats_f, jac_f = fast.forward_with_jacobian(x)
+    feats_r, jac_r = ref.forward_with_jacobian(x)
+    assert rel(feats_f, ref(x)) < 1e-12 and rel(jac_f, jac_r) < 1e-12
+    # the analytic Jacobian equals autograd's: jvp along each axis (points are independent)
+    for k in range(3):
+        e = torch.zeros_like(x)
+        e[:, k] = 1
+        _, col = torch.func.jvp(ref, (x,), (e,))
+        assert rel(jac_r[:, :, k], col) < 1e-10
+    # a loss on the Jacobian trains the table, with the same gradient as the double-backward route
+    w = torch.randn(fast.out_dim, dtype=torch.float64)
+    (jac_f.transpose(1, 2) @ w).square().sum().backward()
+    xr = x.clone().requires_grad_()
+    (gx,) = torch.autograd.grad(ref(xr) @ w, xr, torch.ones(500, dtype=torch.float64), create_graph=True)
+    gx.square().sum().backward()
+    assert rel(fast.table.grad, ref.table.grad) < 1e-10
+
+
+def test_level_mask_zeroes_fine_levels_and_their_gradients():
+    fast, ref = pair()
+    x = random_points(400)
+    for m in (fast, ref):
+        m.level_mask(2)
+    y = fast(x)
+    F = SMALL.n_features
+    assert y[:, 2 * F :].abs().max() == 0 and y[:, : 2 * F].abs().max() > 0
+    assert rel(y, ref(x)) < 1e-6
+    y.square().sum().backward()
+    rows = fast.table.grad._indices()[0]
+    assert rows.max().item() < fast.sizes[0] + fast.sizes[1]
+    _, jac = fast.forward_with_jacobian(x)
+    assert jac[:, 2 * F :].abs().max() == 0
+    fast.level_mask(0)
+    assert fast(x).abs().max() == 0
+
+
+def test_parameter_groups_split_table_from_networks():
+    grid = HashGrid(SMALL, "fast")
+    net = torch.nn.Sequential(torch.nn.Linear(grid.out_dim, 8), torch.nn.Linear(8, 1))
+    model = torch.nn.ModuleDict(dict(grid=grid, net=net, ref=HashGrid(SMALL, "reference")))
+    sparse, dense = parameter_groups(model)
+    assert [id(p) for p in sparse] == [id(grid.table)]
+    assert len(dense) == 5 and all(p is not grid.table for p in dense)
+
+
+def test_gradient_accumulates_over_several_calls():
+    fast, ref = pair()
+    xa, xb = random_points(300), ray_points(4, 32)
+    for m in (fast, ref):
+        m(xa).sum().backward()
+        m.forward_with_jacobian(xb)[1].square().sum().backward()
+    assert rel(fast.table.grad.coalesce(), ref.table.grad) < 1e-6
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu():
+    fast, ref = pair()
+    x = random_points(2000)
+    y_cpu = fast(x)
+    fast_cuda = fast.cuda()
+    y = fast_cuda(x.cuda())
+    assert rel(y.cpu(), y_cpu.detach()) < 1e-5
+    y.square().sum().backward()
+    assert fast_cuda.table.grad.is_sparse
+
+
+def test_out_of_box_points_are_clamped():
+    fast, _ = pair()
+    x = torch.tensor([[3.0, -5.0, 0.2]], requires_grad=True)
+    y = fast(x)
+    y_in = fast(torch.tensor([[1.0, -1.0, 0.2]]))
+    assert torch.allclose(y, y_in)
+    (g,) = torch.autograd.grad(y.sum(), x)
+    assert g[0, 0] == 0 and g[0, 1] == 0 and math.isfinite(g[0, 2].item())

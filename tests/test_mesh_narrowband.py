@@ -1,0 +1,121 @@
+"""Narrow-band marching cubes against dense marching cubes of the same grid, on exact analytic SDFs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+from skimage.measure import marching_cubes
+
+from neudon_core.errors import ConfigError
+from neudon_core.mesh import CallableField, NoSurfaceError, extract_mesh
+from neudon_core.mesh.analytic import BoxSDF, SphereSDF, TorusSDF
+
+
+def dense_reference(field, res: int, lo=-1.0, hi=1.0):
+    """Plain scikit-image marching cubes on the full (res+1)^3 sample grid (independent of our blocking)."""
+    g = np.linspace(lo, hi, res + 1)
+    vals = np.empty((res + 1,) * 3, dtype=np.float32)
+    with torch.no_grad():
+        for i in range(res + 1):  # one slab at a time keeps memory small
+            X = np.stack(np.meshgrid(g[i : i + 1], g, g, indexing="ij"), -1).reshape(-1, 3)
+            vals[i] = field.sdf(torch.from_numpy(X).float()).numpy().reshape(res + 1, res + 1)
+    v, f, _, _ = marching_cubes(vals, 0.0)
+    return lo + v.astype(np.float64) * (hi - lo) / res, f
+
+
+def chamfer_voxels(a: np.ndarray, b: np.ndarray, h: float) -> tuple[float, float]:
+    d_ab = cKDTree(b).query(a)[0]
+    d_ba = cKDTree(a).query(b)[0]
+    return 0.5 * (d_ab.mean() + d_ba.mean()) / h, max(d_ab.max(), d_ba.max()) / h
+
+
+# the box's faces at x = +-0.5 lie exactly on grid planes and on block seams (SDF samples exactly 0)
+FIELDS = {"sphere": SphereSDF(0.6123), "torus": TorusSDF(0.55, 0.22), "box": BoxSDF((0.5, 0.35, 0.4))}
+
+
+@pytest.mark.parametrize("name", list(FIELDS))
+def test_narrow_band_equals_dense_and_is_watertight(name):
+    field, res, block = FIELDS[name], 256, 64
+    h = 2.0 / res
+    r = extract_mesh(field, res=res, block=block, colors=False, uncertainty=False, progress=False)
+    v_ref, f_ref = dense_reference(field, res)
+    cd, dmax = chamfer_voxels(r.vertices, v_ref, h)
+    assert cd < 1e-3, f"{name}: Chamfer {cd} voxel"
+    assert dmax < 1e-3, f"{name}: max distance {dmax} voxel"
+    # every vertex within half a voxel of the true surface (exact SDF: |f| is the distance)
+    with torch.no_grad():
+        d = field.sdf(torch.from_numpy(r.vertices).float()).abs().numpy()
+    assert d.max() < 0.5 * h
+    # closed surface -> watertight, outward, no duplicate vertices across block seams
+    m = trimesh.Trimesh(r.vertices, r.faces, process=False)
+    assert m.is_watertight
+    assert m.volume > 0
+    assert len(np.unique(r.vertices, axis=0)) == len(r.vertices)
+    assert r.stats["blocks_with_surface"] > 1  # seams were really crossed
+    assert r.stats["sdf_samples"] < 0.25 * r.stats["dense_samples"]
+
+
+@pytest.mark.parametrize("res,block", [(101, 32), (37, 128), (64, 7)])
+def test_any_positive_resolution_and_block(res, block):
+    field = SphereSDF(0.55, center=(0.03, -0.02, 0.01))
+    r = extract_mesh(field, res=res, block=block, colors=False, uncertainty=False, progress=False)
+    v_ref, _ = dense_reference(field, res)
+    cd, dmax = chamfer_voxels(r.vertices, v_ref, 2.0 / res)
+    assert dmax < 1e-3
+    assert len(r.vertices) == len(v_ref)
+    assert trimesh.Trimesh(r.vertices, r.faces, process=False).is_watertight
+
+
+def test_dense_mode_matches_narrow_band():
+    field = TorusSDF()
+    a = extract_mesh(field, res=64, block=16, colors=False, uncertainty=False, progress=False)
+    b = extract_mesh(field, res=64, block=16, colors=False, uncertainty=False, progress=False, dense=True)
+    assert b.stats["sdf_samples"] >= 65**3
+    assert a.stats["sdf_samples"] < b.stats["sdf_samples"]
+    assert len(a.vertices) == len(b.vertices) and len(a.faces) == len(b.faces)
+    assert chamfer_voxels(a.vertices, b.vertices, 2 / 64)[1] < 1e-4
+
+
+def test_keep_largest_is_global_not_per_block():
+    big, small = SphereSDF(0.5, center=(-0.3, 0, 0)), SphereSDF(0.15, center=(0.7, 0.5, 0.5))
+    both = CallableField(lambda x: torch.minimum(big.sdf(x), small.sdf(x)))
+    r_all = extract_mesh(both, res=96, block=16, colors=False, uncertainty=False, progress=False)
+    r = extract_mesh(both, res=96, block=16, colors=False, uncertainty=False, progress=False, keep_largest=True)
+    assert r.stats["faces"] < r_all.stats["faces"]
+    # the big sphere spans many blocks and survives whole; the small one is gone
+    assert np.abs(np.linalg.norm(r.vertices - [-0.3, 0, 0], axis=1) - 0.5).max() < 0.02
+    assert trimesh.Trimesh(r.vertices, r.faces, process=False).is_watertight
+    assert r.faces.max() == len(r.vertices) - 1
+
+
+def test_bounds_without_surface_raise_a_clear_error():
+    with pytest.raises(NoSurfaceError, match="no surface inside the bounds.*positive everywhere"):
+        extract_mesh(SphereSDF(0.3), res=32, bounds=((0.5, 0.5, 0.5), (1, 1, 1)), colors=False, uncertainty=False, progress=False)
+    with pytest.raises(NoSurfaceError, match="negative everywhere"):
+        extract_mesh(SphereSDF(0.9), res=32, bounds=((-0.2, -0.2, -0.2), (0.2, 0.2, 0.2)), colors=False, uncertainty=False, progress=False)
+
+
+@pytest.mark.parametrize("kw", [{"res": 0}, {"res": -3}, {"res": 2.5}, {"block": 0}, {"margin": 0.5}, {"bounds": ((0, 0, 0), (1, -1, 1))}])
+def test_bad_options(kw):
+    args = dict(res=16, colors=False, uncertainty=False, progress=False) | kw
+    with pytest.raises(ConfigError):
+        extract_mesh(SphereSDF(), **args)
+
+
+def test_colors_need_a_surface_field():
+    f = CallableField(lambda x: x.norm(dim=-1) - 0.5)
+    with pytest.raises(ConfigError, match="colors=False"):
+        extract_mesh(f, res=16, progress=False)
+
+
+def test_vertex_attributes_come_from_the_field():
+    field = SphereSDF(0.6)
+    r = extract_mesh(field, res=48, block=16, progress=False)
+    n = r.vertices / np.linalg.norm(r.vertices, axis=1, keepdims=True)
+    # colour = 0.5 + 0.5 * normal of the analytic field, quantised to uint8
+    assert np.abs(r.colors.astype(np.float64) / 255 - (0.5 + 0.5 * n)).max() < 0.01
+    expect = 1e-3 * (1 + r.vertices[:, 0]) ** 2 + 1e-5
+    np.testing.assert_allclose(r.variance, expect, rtol=1e-4)

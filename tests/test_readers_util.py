@@ -1,0 +1,56 @@
+"""Tiny synthetic inputs for reader / prepare tests: cameras on a ring looking at a point, small images."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def look_at_c2w(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """OpenCV-axes camera-to-world looking from `eye` at `target`."""
+    z = np.asarray(target, float) - np.asarray(eye, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, eye
+    return m
+
+
+def ring_cameras(n: int, radius: float = 3.0, target=(0.2, -0.1, 0.3), height: float = 1.0, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        a = 2 * np.pi * i / n + rng.uniform(-0.1, 0.1)
+        eye = np.asarray(target) + np.array([radius * np.cos(a), radius * np.sin(a), height])
+        out.append(look_at_c2w(eye, np.asarray(target)))
+    return out
+
+
+def write_images(folder: Path, n: int, w: int = 48, h: int = 32, ext: str = ".png", seed: int = 0) -> list[Path]:
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    paths = []
+    for i in range(n):
+        p = folder / f"img_{i:03d}{ext}"
+        cv2.imwrite(str(p), rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
+        paths.append(p)
+    return paths
+
+
+def run_cli(args: list[str], monkeypatch, capsys) -> tuple[int, str]:
+    """Run `neudon ARGS` in-process; returns (exit code, stderr)."""
+    from neudon_cli.app import main
+
+    monkeypatch.setattr(sys, "argv", ["neudon", *map(str, args)])
+    code = 0
+    try:
+        main()
+    except SystemExit as e:
+        code = int(e.code or 0)
+    return code, capsys.readouterr().err
