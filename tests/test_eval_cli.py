@@ -69,8 +69,28 @@ def make_run(tmp: Path, bump: float = 0.02) -> Path:
     return run
 
 
-def neudon(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "neudon_cli.app", *args], capture_output=True, text=True, timeout=300)
+@pytest.fixture
+def neudon(capsys, monkeypatch):
+    """Run the CLI entry point in-process (same error handling as the installed `neudon`)."""
+    from neudon_cli.app import main
+
+    def call(*args: str) -> subprocess.CompletedProcess:
+        monkeypatch.setattr(sys, "argv", ["neudon", *args])
+        capsys.readouterr()
+        try:
+            main()
+            rc = 0
+        except SystemExit as e:
+            rc = e.code if isinstance(e.code, int) else 1
+        cap = capsys.readouterr()
+        return subprocess.CompletedProcess(args, rc, cap.out, cap.err)
+
+    return call
+
+
+def test_installed_entry_point_exits_2_on_bad_input(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "neudon_cli.app", "eval", str(tmp_path / "nothing.ply")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "nothing.ply" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_evaluate_run_normalised_frame_and_world(tmp_path):
@@ -89,7 +109,7 @@ def test_evaluate_run_normalised_frame_and_world(tmp_path):
     assert sp is not None and sp.ause < 0.05 < sp.ause_random
 
 
-def test_cli_run_writes_everything(tmp_path):
+def test_cli_run_writes_everything(tmp_path, neudon):
     run = make_run(tmp_path)
     r = neudon("eval", str(run), "--uncertainty", "--n-points", "20000")
     assert r.returncode == 0, r.stderr
@@ -102,7 +122,7 @@ def test_cli_run_writes_everything(tmp_path):
     assert "F1 @ 0.01" in r.stderr and "AUSE" in r.stderr
 
 
-def test_cli_mesh_file_default_threshold(tmp_path):
+def test_cli_mesh_file_default_threshold(tmp_path, neudon):
     a = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     b = trimesh.creation.icosphere(subdivisions=3, radius=1.005)
     a.export(tmp_path / "a.ply")
@@ -122,7 +142,7 @@ def one_error_line(r: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
-def test_cli_bad_input(tmp_path):
+def test_cli_bad_input(tmp_path, neudon):
     a = trimesh.creation.icosphere(subdivisions=2)
     a.export(tmp_path / "a.ply")
     (tmp_path / "empty.ply").write_bytes(b"")
@@ -139,7 +159,7 @@ def test_cli_bad_input(tmp_path):
     assert "neudon mesh" in one_error_line(neudon("eval", str(run)))
 
 
-def test_cli_warns_when_frames_differ(tmp_path):
+def test_cli_warns_when_frames_differ(tmp_path, neudon):
     a = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     a.export(tmp_path / "a.ply")
     a.apply_translation([50.0, 0, 0])
@@ -147,3 +167,53 @@ def test_cli_warns_when_frames_differ(tmp_path):
     r = neudon("eval", str(tmp_path / "far.ply"), "--gt", str(tmp_path / "a.ply"), "-t", "0.01", "--n-points", "5000", "--no-ply")
     assert r.returncode == 0
     assert "alignment is likely wrong" in r.stderr
+
+
+def test_cli_tnt_protocol(tmp_path, neudon):
+    from test_eval_tnt import NAME, make_scene, similarity
+
+    import open3d as o3d
+
+    M = similarity([0.2, -0.4, 0.1], 1.7, [1.0, 2.0, -3.0])
+    d, rec, log = make_scene(tmp_path, M)
+    o3d.io.write_point_cloud(str(tmp_path / "recon.ply"), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rec.vertices)))
+    r = neudon("eval", str(tmp_path / "recon.ply"), "--protocol", "tnt", "--scene-dir", str(d), "--scene", NAME, "--traj", str(log))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "recon_eval" / "metrics.json").read_text())["geometry"]
+    assert doc["threshold"] == 0.01 and doc["info"]["protocol"] == "tnt"
+    assert doc["info"]["scale"] == pytest.approx(1 / 1.7, rel=1e-3)
+    assert 0.5 < doc["f1"] < 1.0
+    assert (tmp_path / "recon_eval" / "precision.ply").is_file()
+
+
+def test_real_meshes_load_and_self_evaluate():
+    from conftest import shared_data
+    from neudon_core.evaluate.metrics import evaluate_surfaces
+    from neudon_core.evaluate.surfaces import check_surface, load_surface
+
+    for name in ("spot.ply", "bob.ply", "fandisk.obj"):
+        s = check_surface(load_surface(shared_data("meshes", name)))
+        assert s.is_mesh and s.area() > 0
+        moved = s.transformed(lambda v: v + np.array([1e-3 * s.bbox_diagonal(), 0, 0]))
+        m = evaluate_surfaces(moved, s, threshold=5e-3 * s.bbox_diagonal(), n_points=20_000)
+        assert m.acc <= 1.1e-3 * s.bbox_diagonal() and m.f1 > 0.99
+
+
+def test_evaluate_run_scannetpp_culls_to_the_scene_cameras(tmp_path):
+    run = make_run(tmp_path, bump=0.0)
+    m = evaluate_run(run, protocol="scannetpp").metrics  # default 200k points: spacing well below 0.025
+    assert m.info["protocol"] == "scannetpp" and m.info["frame"] == "world" and m.threshold == 0.025
+    # One camera in front of the sphere sees less than half of it; what it sees matches.
+    assert 0.05 < m.info["kept_gt"] < 0.5 and 0.05 < m.info["kept_pred"] < 0.5
+    assert m.f1 > 0.95
+
+
+def test_tnt_log_found_for_run(tmp_path):
+    from neudon_core.errors import InputError
+    from neudon_core.evaluate.run_folder import tnt_log_for_run
+
+    run = make_run(tmp_path)
+    with pytest.raises(InputError, match="--traj"):
+        tnt_log_for_run(run, "Barn")
+    (tmp_path / "scene" / "Barn.log").write_text("")
+    assert tnt_log_for_run(run, "Barn") == tmp_path / "scene" / "Barn.log"

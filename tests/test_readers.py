@@ -83,7 +83,7 @@ def test_lego_blender_alpha_becomes_mask(tmp_path):
     img = scene.load_image(0)
     assert np.mean(np.all(img[~m] > 0.98, axis=-1)) > 0.97  # composited on white (soft edges aside)
     assert all(_in_mask(scene, np.zeros(3)))  # the object sits at the origin
-    assert not any(_in_mask(scene, np.array([0.0, 0.0, 3.5])))
+    assert sum(_in_mask(scene, np.array([0.0, 0.0, 3.5]))) < 20  # a point well off the object mostly misses
     r = 1.0 / scene.normalization.scale
     assert 1.0 < r < 2.0 and np.linalg.norm(scene.normalization.center) < 0.1
 

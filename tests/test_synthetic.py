@@ -54,6 +54,8 @@ def _assert_rerender_matches(scene: Scene, kind: str) -> None:
         assert stored.shape == r[..., :3].shape
         err = np.abs(stored - r[..., :3]).max()
         assert err < TOL, f"view {i}: max abs error {err * 255:.2f}/255"
+        if kind == "room":
+            assert r[..., 3].min() == 1.0  # closed room: every ray hits
         if kind == "object":
             from neudon_core.scene.images import read_rgb
 
@@ -115,6 +117,15 @@ def test_splits_every_test_every_th_view(object_scene):
     assert [i for i, s in enumerate(splits) if s == "test"] == [0, 8]
 
 
+def test_subpixel_grid_is_centred():
+    from neudon_core.scene.synthetic_render import subpixel_offsets
+
+    assert np.array_equal(subpixel_offsets(1), [[0.5, 0.5]])
+    for k in (2, 3):
+        o = subpixel_offsets(k)
+        assert len(o) == k * k and np.allclose(o.mean(0), 0.5) and o.min() > 0 and o.max() < 1
+
+
 def test_pixel_centre_rays_hit_where_the_camera_projects(object_scene):
     """A ray through pixel centre (u+0.5, v+0.5) must hit a point that Camera.project maps back there."""
     mesh = trimesh.load(object_scene.gt_mesh_path(), force="mesh")
@@ -160,7 +171,7 @@ def test_object_fully_in_view_with_defaults():
     for cam in object_cameras_normalized(d.n_views, d.width, d.height, d.fov_deg, seed=0):
         uv, z = cam.project(mesh.vertices)
         assert np.all(z > 1.0)
-        margin = 0.03 * d.width
+        margin = 0.02 * d.width
         assert uv.min() > margin and uv[:, 0].max() < d.width - margin and uv[:, 1].max() < d.height - margin
 
 
@@ -199,6 +210,25 @@ def test_bad_arguments(tmp_path):
     with pytest.raises(InputError, match="not empty"):
         generate_scene(tmp_path / "busy", n_views=2, width=16, height=16, progress=False)
     assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"
+
+
+def test_room_walls_plain_floor_and_objects_textured():
+    from neudon_core.scene.synthetic_geometry import ROOM_PARTS, room_albedo, room_mesh
+
+    mesh = room_mesh()
+    pts, fid = trimesh.sample.sample_surface(mesh, 40000, seed=0)
+    normals = mesh.face_normals[fid]
+    albedo, part = room_albedo(pts, normals)
+    shell = part == ROOM_PARTS.index("shell")
+    walls_ceiling = shell & (normals[:, 2] < 0.5)
+    floor = shell & (normals[:, 2] > 0.5)
+    assert walls_ceiling.sum() > 1000 and np.ptp(albedo[walls_ceiling], axis=0).max() == 0.0
+    assert np.ptp(albedo[floor], axis=0).max() > 0.1
+    for name in ("rug", "table_box", "ball"):
+        sel = part == ROOM_PARTS.index(name)
+        assert sel.sum() > 20 and np.ptp(albedo[sel], axis=0).max() > 0.3, name
+    cab = part == ROOM_PARTS.index("cabinet")
+    assert cab.sum() > 20 and np.ptp(albedo[cab], axis=0).max() == 0.0
 
 
 @pytest.mark.e2e

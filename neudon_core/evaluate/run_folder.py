@@ -8,7 +8,7 @@ with the scene's own cameras.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -103,8 +103,9 @@ def evaluate_run(
     gt = check_surface(load_surface(gp, "ground truth"), "ground truth")
     if protocol == "scannetpp":
         cfg = scannetpp or ScannetppConfig()
-        if thresholds:
-            cfg.threshold = check_threshold(thresholds[0])
+        cfg = replace(cfg, threshold=check_threshold(thresholds[0]) if thresholds else cfg.threshold)
+        if n_points is not None:
+            cfg = replace(cfg, n_points=n_points)
         m = evaluate_scannetpp(pred, gt, [f.camera for f in scene.frames], cfg, seed, [check_threshold(t) for t in thresholds[1:]] if thresholds else ())
         sp = sparsification(pred.vertices, variance_of(pred), gt, seed=seed) if uncertainty else None
         m.info.update({"frame": "world", "run": str(run_dir)})

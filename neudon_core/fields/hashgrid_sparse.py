@@ -15,8 +15,13 @@ All of it is plain torch, so the same code runs on CUDA (cuSPARSE) and CPU (MKL)
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import Tensor
+
+# CSR x dense products are all we use of the beta sparse-CSR API, and tests cover them.
+warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state")
 
 
 def _segments(idx: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -32,7 +37,7 @@ def sum_rows(idx: Tensor, values: Tensor) -> tuple[Tensor, Tensor]:
     """(distinct idx ascending, per-row sums of `values` (M, F)): a coalesce without a random scatter."""
     rows, order, crow = _segments(idx)
     ones = torch.ones(order.numel(), dtype=values.dtype, device=values.device)
-    a = torch.sparse_csr_tensor(crow, order, ones, (rows.numel(), idx.numel()))
+    a = torch.sparse_csr_tensor(crow, order, ones, (rows.numel(), idx.numel()), check_invariants=False)
     return rows, a @ values
 
 
@@ -92,7 +97,9 @@ class _Interp(torch.autograd.Function):
                     # corner entry (n, c) contributes sum_k W[n, c, k] * grad[n, k]: K CSR entries per corner
                     cols = ((order // 8) * K)[:, None] + torch.arange(K, device=idx.device)
                     vals = weights[lvl].reshape(N * 8, K).index_select(0, order)
-                    a = torch.sparse_csr_tensor(crow * K, cols.reshape(-1), vals.reshape(-1), (rows.numel(), N * K))
+                    a = torch.sparse_csr_tensor(
+                        crow * K, cols.reshape(-1), vals.reshape(-1), (rows.numel(), N * K), check_invariants=False
+                    )
                     all_rows.append(rows)
                     all_vals.append(a @ grad[lvl].reshape(N * K, F))
                 grad_table = sparse_rows(torch.cat(all_rows), torch.cat(all_vals), table.shape[0])

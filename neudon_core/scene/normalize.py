@@ -56,6 +56,15 @@ def frustum_radius(cameras: Sequence[Camera], center: np.ndarray) -> float:
     return float(np.min(r))
 
 
+def _inv(r: float) -> float:
+    if not (np.isfinite(r) and r > 1e-12):
+        raise InputError(
+            "cannot find the object: the cameras' optical axes do not converge (a forward-facing capture?);"
+            " try --kind indoor"
+        )
+    return 1.0 / r
+
+
 def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
     """Centre: focus of the optical axes. Radius: robust extent of the sparse points nearer than the cameras."""
     o, d = optical_axes(cameras)
@@ -69,7 +78,7 @@ def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: 
             radius = float(np.percentile(near, cfg.object_percentile))
     if radius is None or radius <= 0:
         radius = frustum_radius(cameras, center)
-    return Normalization(center=center, scale=1.0 / (radius * cfg.margin))
+    return Normalization(center=center, scale=_inv(radius * cfg.margin))
 
 
 def normalize_outdoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
@@ -85,7 +94,7 @@ def normalize_outdoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg:
             radius = float(np.percentile(near, cfg.outdoor_percentile))
     if radius is None or radius <= 0:
         radius = frustum_radius(cameras, center)
-    return Normalization(center=center, scale=1.0 / (radius * cfg.margin))
+    return Normalization(center=center, scale=_inv(radius * cfg.margin))
 
 
 def normalize_indoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:

@@ -93,8 +93,10 @@ def object_mesh(resolution: int = 192, extent: float = 0.95):
     from skimage.measure import marching_cubes
 
     xs = np.linspace(-extent, extent, resolution)
-    g = np.stack(np.meshgrid(xs, xs, xs, indexing="ij"), axis=-1).reshape(-1, 3)
-    vol = object_sdf(g).reshape(resolution, resolution, resolution)
+    vol = np.empty((resolution, resolution, resolution))
+    yz = np.stack(np.meshgrid(xs, xs, indexing="ij"), axis=-1).reshape(-1, 2)
+    for i, x in enumerate(xs):  # slab by slab: bounded memory
+        vol[i] = object_sdf(np.concatenate([np.full((len(yz), 1), x), yz], axis=1)).reshape(resolution, resolution)
     vol[vol == 0.0] = 1e-9  # keep marching cubes away from exact zeros (degenerate triangles)
     step = xs[1] - xs[0]
     verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(step, step, step))
@@ -155,8 +157,8 @@ def _paint(p: np.ndarray, part: np.ndarray, names, albedo: dict) -> np.ndarray:
 
 ROOM_LO = np.array([-0.95, -0.75, -0.5])  # interior of the room (air), normalised frame
 ROOM_HI = np.array([0.95, 0.75, 0.5])
-ROOM_PARTS = ("walls", "rug", "table", "table_box", "cabinet", "ball")
-TEXTURELESS_ROOM_PARTS = ("walls", "cabinet")  # "walls" = walls and ceiling; the floor is textured
+ROOM_PARTS = ("shell", "rug", "table", "table_box", "cabinet", "ball")  # shell: walls, ceiling, floor
+TEXTURELESS_ROOM_PARTS = ("walls", "ceiling", "cabinet")  # the shell's floor has planks
 _FLOOR = ROOM_LO[2]
 
 
@@ -189,9 +191,9 @@ _BALL_R = 0.13
 
 
 def room_part_sdfs(p: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-part signed distances of the solids (walls: the outside of the room box)."""
+    """Per-part signed distances of the solids (shell: everything outside the room box)."""
     p = np.asarray(p, dtype=np.float64)
-    d: dict[str, np.ndarray] = {"walls": -sd_box(p, ROOM_LO, ROOM_HI)}
+    d: dict[str, np.ndarray] = {"shell": -sd_box(p, ROOM_LO, ROOM_HI)}
     for b in _room_boxes():
         v = sd_box(p, b.lo, b.hi)
         d[b.part] = np.minimum(d[b.part], v) if b.part in d else v
@@ -264,7 +266,7 @@ def room_mesh():
     ball.apply_translation(_BALL_C)
     # an icosphere's normals point outward, i.e. into the air, as the shell's do
     mesh = trimesh.util.concatenate([shell, ball])
-    _finish(mesh, outward=None)
+    _finish(mesh, outward=False)  # bounds the air: normals point into the room
     return mesh
 
 
@@ -313,9 +315,9 @@ def room_albedo(p: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarr
     p = np.asarray(p, dtype=np.float64)
     d = room_part_sdfs(p)
     part = np.argmin(np.stack([np.abs(d[k]) for k in ROOM_PARTS], axis=1), axis=1)
-    walls = part == ROOM_PARTS.index("walls")
+    shell = part == ROOM_PARTS.index("shell")
     albedo = {
-        "walls": lambda q: _wall_or_floor(q, normal[walls]),
+        "shell": lambda q: _wall_or_floor(q, normal[shell]),
         "rug": _rug_texture,
         "table": _table_texture,
         "table_box": _checker_texture,
@@ -328,10 +330,10 @@ def room_albedo(p: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarr
 # ---- shared -------------------------------------------------------------------------------------------
 
 
-def _finish(mesh, outward: bool | None) -> None:
-    """Merge, drop degenerate faces, make the winding consistent; `outward` orients a single solid."""
+def _finish(mesh, outward: bool) -> None:
+    """Merge, drop degenerate faces; `outward` flips a solid whose normals point inwards."""
     mesh.merge_vertices()
     mesh.update_faces(mesh.nondegenerate_faces(height=1e-12))
     mesh.remove_unreferenced_vertices()
-    if outward is not None and mesh.volume < 0 and outward:
+    if outward and mesh.volume < 0:
         mesh.invert()

@@ -86,7 +86,8 @@ def shade(points_world: np.ndarray, normals: np.ndarray, spec: ShaderSpec) -> np
     light = np.full(len(x), lighting.ambient)
     for d, w in lighting.lights:
         d = np.asarray(d, dtype=np.float64)
-        light += w * np.clip(normals @ (d / np.linalg.norm(d)), 0.0, None)
+        d = d / np.linalg.norm(d)
+        light += w * np.clip(normals[:, 0] * d[0] + normals[:, 1] * d[1] + normals[:, 2] * d[2], 0.0, None)
     return np.clip(albedo * light[:, None], 0.0, 1.0)
 
 
@@ -103,7 +104,7 @@ def pixel_rays(camera: Camera, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarr
         [(pixels[:, 0] - camera.cx) / camera.fx, (pixels[:, 1] - camera.cy) / camera.fy, np.ones(len(pixels))], 1
     )
     R = camera.c2w[:3, :3]
-    d = d_cam @ R.T
+    d = d_cam[:, :1] * R[:, 0] + d_cam[:, 1:2] * R[:, 1] + R[:, 2]  # R @ d_cam (no BLAS threads)
     o = np.broadcast_to(camera.c2w[:3, 3], d.shape)
     return o, d
 

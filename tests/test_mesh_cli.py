@@ -1,0 +1,99 @@
+"""`neudon mesh` on the command line: outputs, and one-line errors with exit code 2 for bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from neudon_core.mesh.analytic import SphereSDF
+from neudon_core.scene.model import Normalization
+
+
+def neudon(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "neudon_cli.app", *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def one_line_error(p) -> str:
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    return lines[0]
+
+
+def make_run(tmp_path, checkpoint=True):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"status": "done"}))
+    if checkpoint:
+        (run / "checkpoints" / "last.pt").write_bytes(b"placeholder")
+    return run
+
+
+def test_missing_run_folder(tmp_path):
+    msg = one_line_error(neudon("mesh", tmp_path / "nope", "--res", "16"))
+    assert "nope" in msg and "does not exist" in msg
+
+
+def test_run_without_checkpoint(tmp_path):
+    run = make_run(tmp_path, checkpoint=False)
+    msg = one_line_error(neudon("mesh", run, "--res", "16"))
+    assert "no checkpoint" in msg and str(run) in msg
+
+
+@pytest.mark.parametrize("res", ["abc", "0", "-4", "2.5", ""])
+def test_resolution_must_be_a_positive_integer(tmp_path, res):
+    run = make_run(tmp_path)
+    msg = one_line_error(neudon("mesh", run, "--res", res))
+    assert "--res must be a positive integer" in msg
+
+
+@pytest.mark.parametrize("bounds", ["1,2,3", "a,b,c,d,e,f", "0,0,0,-1,1,1"])
+def test_bad_bounds(tmp_path, bounds):
+    msg = one_line_error(neudon("mesh", make_run(tmp_path), "--bounds", bounds))
+    assert "--bounds" in msg
+
+
+class _Scene:
+    normalization = Normalization(center=np.array([10.0, 0.0, -5.0]), scale=0.5)
+
+
+def _fake_loader(monkeypatch):
+    """Stand in for the trained-run loader: an exact sphere with a known normalisation."""
+    import neudon_core.mesh.runs as runs
+
+    monkeypatch.setattr(runs, "load_run_field", lambda run_dir, device: (SphereSDF(0.6, device=device), _Scene()))
+
+
+def test_mesh_run_writes_world_frame_ply(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from neudon_cli.app import app
+
+    _fake_loader(monkeypatch)
+    run = make_run(tmp_path)
+    res = CliRunner().invoke(app, ["mesh", str(run), "--res", "45", "--block", "16"])
+    assert res.exit_code == 0, res.output
+    m = trimesh.load(run / "mesh.ply", process=False)  # default output RUN/mesh.ply
+    r = np.linalg.norm(m.vertices - _Scene.normalization.center, axis=1)
+    np.testing.assert_allclose(r, 0.6 / 0.5, atol=0.01)  # radius 0.6 normalised = 1.2 world units
+    assert m.is_watertight
+    assert "sdf_variance" in m.metadata["_ply_raw"]["vertex"]["data"].dtype.names
+
+
+def test_bounds_without_surface_in_cli(tmp_path, monkeypatch, capsys):
+    from neudon_cli.app import main
+
+    _fake_loader(monkeypatch)
+    run = make_run(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["neudon", "mesh", str(run), "--res", "16", "--bounds", "0.7,0.7,0.7,1,1,1", "-o", str(tmp_path / "m.ply")])
+    with pytest.raises(SystemExit) as e:
+        main()
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "no surface inside the bounds" in err and str(run) in err
+    assert not (tmp_path / "m.ply").exists()  # a clear message, not an empty file
