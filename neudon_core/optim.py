@@ -12,7 +12,8 @@ Semantics, per parameter:
 Why: a paper-size table has 67M entries and a batch touches a few percent of them; the dense update costs
 more than the rest of the step (METHOD.md, issue 2).
 
-State is tensors only (`step`, `exp_avg`, `exp_avg_sq`), so `state_dict()` saves with `torch.save` and loads
+State is tensors only (`step`, and `exp_avg`, `exp_avg_sq` for dense parameters or `moments` = both side by
+side, `(rows, 2F)`, for sparse-gradient tables), so `state_dict()` saves with `torch.save` and loads
 with `torch.load(weights_only=True)`; a resumed optimizer continues bit-identically.
 """
 
@@ -64,40 +65,71 @@ class LazyAdamW(torch.optim.Optimizer):
                 loss = closure()
         for group in self.param_groups:
             lr, (beta1, beta2), eps, wd = group["lr"], group["betas"], group["eps"], group["weight_decay"]
+            hyper = (lr, beta1, beta2, eps, wd)
             for p in group["params"]:
                 if p.grad is None:
                     continue
                 state = self.state[p]
+                sparse = p.grad.is_sparse
                 if not state:
                     state["step"] = torch.tensor(0.0)
-                    state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-                    state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                    if sparse:  # both moments side by side: one row gather / scatter instead of two
+                        state["moments"] = torch.zeros((p.shape[0], 2 * p[0].numel()), dtype=p.dtype, device=p.device)
+                    else:
+                        state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                        state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                 state["step"] += 1
                 step = state["step"].item()
-                bc1 = 1 - beta1**step
-                bc2_sqrt = (1 - beta2**step) ** 0.5
-                step_size = lr / bc1
-                if p.grad.is_sparse:
+                bc = (lr / (1 - beta1**step), (1 - beta2**step) ** 0.5)
+                if sparse:
                     rows, g = _rows_and_values(p.grad)
-                    self._update(p, rows, g, state, lr, beta1, beta2, eps, wd, step_size, bc2_sqrt)
+                    self._sparse_update(p, rows, g, state, hyper, bc)
                 else:
-                    self._update(p, None, p.grad, state, lr, beta1, beta2, eps, wd, step_size, bc2_sqrt)
+                    m, v = _moments(p, state)
+                    _adamw(p, m, v, p.grad, hyper, bc)
         return loss
 
     @staticmethod
-    def _update(p, rows, g, state, lr, beta1, beta2, eps, wd, step_size, bc2_sqrt) -> None:
-        """AdamW on `p` (rows=None) or on `p[rows]` only, in the op order of torch's AdamW."""
-        m, v = state["exp_avg"], state["exp_avg_sq"]
-        if rows is None:
-            pr, mr, vr = p, m, v
-        else:
-            pr, mr, vr = p.index_select(0, rows), m.index_select(0, rows), v.index_select(0, rows)
-        pr.mul_(1 - lr * wd)
-        mr.lerp_(g, 1 - beta1)
-        vr.mul_(beta2).addcmul_(g, g, value=1 - beta2)
-        denom = (vr.sqrt() / bc2_sqrt).add_(eps)
-        pr.addcdiv_(mr, denom, value=-step_size)
-        if rows is not None:
-            p.index_copy_(0, rows, pr)
-            m.index_copy_(0, rows, mr)
-            v.index_copy_(0, rows, vr)
+    def _sparse_update(p: Tensor, rows: Tensor, g: Tensor, state: dict, hyper, bc) -> None:
+        """AdamW on the rows of `p` listed in `rows`, in chunks that stay in cache."""
+        flat_p = p.view(p.shape[0], -1)
+        g = g.reshape(g.shape[0], -1)
+        F = flat_p.shape[1]
+        if "moments" not in state:  # state from a dense-gradient step: keep its layout
+            m, v = state["exp_avg"].view_as(flat_p), state["exp_avg_sq"].view_as(flat_p)
+        for start in range(0, rows.numel(), _CHUNK):
+            r = rows[start : start + _CHUNK]
+            gr = g[start : start + _CHUNK]
+            pr = flat_p.index_select(0, r)
+            if "moments" in state:
+                mv = state["moments"].index_select(0, r)
+                _adamw(pr, mv[:, :F], mv[:, F:], gr, hyper, bc)
+                state["moments"].index_copy_(0, r, mv)
+            else:
+                mr, vr = m.index_select(0, r), v.index_select(0, r)
+                _adamw(pr, mr, vr, gr, hyper, bc)
+                m.index_copy_(0, r, mr)
+                v.index_copy_(0, r, vr)
+            flat_p.index_copy_(0, r, pr)
+
+
+_CHUNK = 65536  # rows per chunk of a sparse update (~2 MB per tensor at 8 features)
+
+
+def _moments(p: Tensor, state: dict) -> tuple[Tensor, Tensor]:
+    if "moments" in state:  # a parameter that had sparse gradients before
+        F = p[0].numel()
+        mv = state["moments"]
+        return mv[:, :F].view_as(p), mv[:, F:].view_as(p)
+    return state["exp_avg"], state["exp_avg_sq"]
+
+
+def _adamw(p: Tensor, m: Tensor, v: Tensor, g: Tensor, hyper, bc) -> None:
+    """One decoupled AdamW update in place, in the op order of torch's single-tensor AdamW."""
+    lr, beta1, beta2, eps, wd = hyper
+    step_size, bc2_sqrt = bc
+    p.mul_(1 - lr * wd)
+    m.lerp_(g, 1 - beta1)
+    v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+    denom = (v.sqrt() / bc2_sqrt).add_(eps)
+    p.addcdiv_(m, denom, value=-step_size)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import numpy as np
@@ -14,14 +13,28 @@ from neudon_core.mesh.analytic import SphereSDF
 from neudon_core.scene.model import Normalization
 
 
-def neudon(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "neudon_cli.app", *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300)
+@pytest.fixture
+def neudon(monkeypatch, capsys):
+    """Run the CLI entry point in-process; -> (exit code, stderr)."""
+    from neudon_cli.app import main
+
+    def run(*args):
+        monkeypatch.setattr(sys, "argv", ["neudon", *map(str, args)])
+        code = 0
+        try:
+            main()
+        except SystemExit as e:
+            code = e.code
+        return code, capsys.readouterr().err
+
+    return run
 
 
 def one_line_error(p) -> str:
-    assert p.returncode == 2, p.stderr
-    lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    code, err = p
+    assert code == 2, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
     return lines[0]
 
 
@@ -34,26 +47,26 @@ def make_run(tmp_path, checkpoint=True):
     return run
 
 
-def test_missing_run_folder(tmp_path):
+def test_missing_run_folder(tmp_path, neudon):
     msg = one_line_error(neudon("mesh", tmp_path / "nope", "--res", "16"))
     assert "nope" in msg and "does not exist" in msg
 
 
-def test_run_without_checkpoint(tmp_path):
+def test_run_without_checkpoint(tmp_path, neudon):
     run = make_run(tmp_path, checkpoint=False)
     msg = one_line_error(neudon("mesh", run, "--res", "16"))
     assert "no checkpoint" in msg and str(run) in msg
 
 
 @pytest.mark.parametrize("res", ["abc", "0", "-4", "2.5", ""])
-def test_resolution_must_be_a_positive_integer(tmp_path, res):
+def test_resolution_must_be_a_positive_integer(tmp_path, res, neudon):
     run = make_run(tmp_path)
     msg = one_line_error(neudon("mesh", run, "--res", res))
     assert "--res must be a positive integer" in msg
 
 
 @pytest.mark.parametrize("bounds", ["1,2,3", "a,b,c,d,e,f", "0,0,0,-1,1,1"])
-def test_bad_bounds(tmp_path, bounds):
+def test_bad_bounds(tmp_path, bounds, neudon):
     msg = one_line_error(neudon("mesh", make_run(tmp_path), "--bounds", bounds))
     assert "--bounds" in msg
 
@@ -97,3 +110,13 @@ def test_bounds_without_surface_in_cli(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "no surface inside the bounds" in err and str(run) in err
     assert not (tmp_path / "m.ply").exists()  # a clear message, not an empty file
+
+
+def test_help_lists_the_mesh_options():
+    """The real entry point (a subprocess once) parses and shows the options of the issue."""
+    import subprocess
+
+    p = subprocess.run([sys.executable, "-m", "neudon_cli.app", "mesh", "--help"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0
+    for opt in ("--res", "--block", "--bounds", "--keep-largest", "--no-colors", "--no-uncertainty", "--output"):
+        assert opt in p.stdout

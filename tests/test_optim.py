@@ -51,7 +51,7 @@ def test_sparse_rows_follow_adamw_and_untouched_rows_stay_put():
     assert torch.allclose(lazy[touched], dense[touched], rtol=0, atol=1e-7)
     assert torch.equal(lazy[untouched].detach(), start[untouched])  # no weight decay on untouched rows
     assert not torch.equal(dense[untouched].detach(), start[untouched])  # dense AdamW decays them
-    assert o_lazy.state[lazy]["exp_avg"][untouched].abs().max() == 0
+    assert o_lazy.state[lazy]["moments"][untouched].abs().max() == 0  # moments of untouched rows: not decayed, still 0
 
 
 def test_uncoalesced_sparse_gradient_is_summed():

@@ -164,7 +164,7 @@ def test_transforms_distortion_matches_colmap_undistorter(tmp_path):
     root = tmp_path / "d"
     root.mkdir()
     w, h, fx = 120, 90, 100.0
-    dist = dict(k1=0.08, k2=-0.02, p1=0.001, p2=-0.0005)
+    dist = dict(k1=0.3, k2=-0.02, p1=0.002, p2=-0.001)
     cam = pycolmap.Camera(model="OPENCV", width=w, height=h, params=[fx, fx, 60.0, 45.0, *dist.values()])
     X = np.array([0.35, -0.25, 1.0])  # in camera coordinates, far enough out for distortion to matter
     uv_d = np.asarray(cam.img_from_cam(X)).ravel()
@@ -186,6 +186,6 @@ def test_transforms_distortion_matches_colmap_undistorter(tmp_path):
     ys, xs = np.nonzero(g > 0.5)
     blob = np.array([xs.mean() + 0.5, ys.mean() + 0.5])
     assert np.linalg.norm(blob - uv[0]) < 0.3
-    naive = fx * X[:2] + np.array([60.0, 45.0]) - (np.array([60.0, 45.0]) - [f.camera.cx, f.camera.cy])
-    assert np.linalg.norm(blob - naive) > 1.0  # ignoring the distortion would miss by more than a pixel
+    naive = ij + 0.5 - (np.array([60.0, 45.0]) - [f.camera.cx, f.camera.cy])  # blob left where it was drawn
+    assert np.linalg.norm(uv[0] - naive) > 1.0  # ignoring the distortion would miss by more than a pixel
     assert (f.camera.width, f.camera.height) != (w, h) or not np.isclose(f.camera.cx, 60.0)

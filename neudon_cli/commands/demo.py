@@ -1,13 +1,53 @@
-"""`neudon demo` (not available yet)."""
+"""`neudon demo`: synthetic scene -> fit -> mesh -> eval -> DIR/report (report.md, PNGs, metrics.json)."""
 
 from __future__ import annotations
 
-import typer
+from pathlib import Path
+from typing import List, Optional
 
-from neudon_core.errors import NeudonError
+import typer
+from rich.table import Table
+
+from neudon_core.progress import console
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
-    @app.command("demo", help="Not available yet: lands with the issue 'neudon demo'.", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-    def _cmd(ctx: typer.Context) -> None:
-        raise NeudonError("`neudon demo` is not available yet in this version")
+    @app.command("demo", help="Run the whole pipeline on the built-in synthetic scene and write DIR/report/report.md.")
+    def demo_cmd(
+        output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="output folder (scene/, run/, report/)"),
+        iters: Optional[int] = typer.Option(None, "--iters", help="training iterations [default: the profile's]"),
+        profile: Optional[str] = typer.Option(None, "--profile", help="cpu | paper [default: paper on a GPU, else cpu]"),
+        preset: str = typer.Option("neudonatello", "--preset", help="neudonatello, baseline, n, na, volsdf, neus, neuralangelo, ..."),
+        res: int = typer.Option(512, "--res", help="mesh cells per axis over [-1, 1]^3"),
+        views: Optional[int] = typer.Option(None, "--views", help="synthetic views (every 8th is held out) [default: 64]"),
+        size: Optional[int] = typer.Option(None, "--size", help="image side in pixels [default: 160]"),
+        kind: str = typer.Option("object", "--scene", help="built-in scene: object | room"),
+        seed: int = typer.Option(0, "--seed", help="camera layout seed"),
+        device: str = typer.Option("auto", "--device", help="auto, cpu or cuda"),
+        force: bool = typer.Option(False, "--force", help="overwrite an earlier demo in DIR"),
+        overrides: Optional[List[str]] = typer.Option(None, "--set", help="trainer config key=value (repeatable)"),
+    ) -> None:
+        from neudon_core.demo import DemoConfig, run_demo
+
+        dc = DemoConfig(out=output, kind=kind, preset=preset, profile=profile, iters=iters, res=res, views=views, size=size,
+                        seed=seed, device=None if device == "auto" else device, force=force, overrides=list(overrides or []))
+        r = run_demo(dc)
+        m = r.metrics
+        t = Table(title=f"neudon demo -> {r.report_dir / 'report.md'}")
+        t.add_column("metric")
+        t.add_column("value", justify="right")
+        for k, label, d in (("accuracy", "Accuracy", 5), ("completeness", "Completeness", 5), ("chamfer", "Chamfer", 5)):
+            t.add_row(label, _f(m.get(k), d))
+        for th in ("0.005", "0.01"):
+            t.add_row(f"P / R @ {th}", f"{_f(m.get(f'precision@{th}'))} / {_f(m.get(f'recall@{th}'))}")
+            t.add_row(f"[bold]F1 @ {th}[/]", f"[bold]{_f(m.get(f'f1@{th}'))}[/]")
+        t.add_row("AUSE", _f(m.get("ause")))
+        t.add_row("PSNR (held-out)", _f(m.get("psnr"), 2))
+        t.add_row("wall time", " / ".join(f"{k} {v:.0f}s" for k, v in r.timings.items()))
+        console.print(t)
+
+
+def _f(v, d: int = 4) -> str:
+    from neudon_core.report.markdown import fmt
+
+    return fmt(v, d)

@@ -1,13 +1,47 @@
-"""`neudon fit` (not available yet)."""
+"""`neudon fit SCENE`: train the two-stage uncertainty-aware SDF (thin shell over neudon_core.train.fit)."""
 
 from __future__ import annotations
 
-import typer
+from pathlib import Path
+from typing import List, Optional
 
-from neudon_core.errors import NeudonError
+import typer
+from rich.table import Table
+
+from neudon_core.progress import console
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
-    @app.command("fit", help="Not available yet: lands with the issue 'neudon fit'.", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-    def _cmd(ctx: typer.Context) -> None:
-        raise NeudonError("`neudon fit` is not available yet in this version")
+    @app.command("fit", help="Train the uncertainty-aware neural SDF on a scene folder (both stages in one run).")
+    def fit_cmd(
+        scene: Path = typer.Argument(..., help="scene folder (with scene.json)"),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder (default: runs/<scene>-<preset>)"),
+        preset: Optional[str] = typer.Option(None, "--preset", "-p", help="neudonatello (default), baseline, n, na, position, position+direction, volsdf, neus, neuralangelo"),
+        profile: Optional[str] = typer.Option(None, "--profile", help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
+        iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it)"),
+        set_: List[str] = typer.Option([], "--set", help="config override key=value, repeatable (e.g. loss.nll=0.02)"),
+        resume: bool = typer.Option(False, "--resume", help="continue the run in --out exactly where it stopped"),
+        stop_at: Optional[int] = typer.Option(None, "--stop-at", help="stop after this step with a checkpoint"),
+        device: Optional[str] = typer.Option(None, "--device", help="cuda, cpu or auto"),
+    ) -> None:
+        from neudon_core.train import fit, resolve_config
+
+        run_dir = out or Path("runs") / f"{scene.resolve().name}-{preset or 'neudonatello'}"
+        explicit = preset is not None or profile is not None or iters is not None or bool(set_)
+        cfg = resolve_config(preset or "neudonatello", profile, iters, list(set_)) if (explicit or not resume) else None
+        if cfg is not None:
+            console.print(f"[bold]fit[/] {scene} -> {run_dir}  preset [cyan]{cfg.preset}[/]  profile [cyan]{cfg.profile}[/]  "
+                          f"{cfg.train.iters} iterations, {cfg.train.rays} rays", highlight=False)
+        res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device)
+        t = Table(title=f"neudon fit: {res.status}")
+        t.add_column("run")
+        t.add_column("step", justify="right")
+        t.add_column("s/it", justify="right")
+        t.add_column("wall", justify="right")
+        t.add_column("held-out PSNR", justify="right")
+        t.add_column("train PSNR (last batch)", justify="right")
+        psnr = "-" if res.psnr_test is None else f"{res.psnr_test:.2f} dB"
+        last = res.last.get("psnr")
+        t.add_row(str(run_dir), str(res.step), f"{res.s_per_it:.3f}", f"{res.wall_s:.0f} s", psnr,
+                  "-" if last is None else f"{last:.2f} dB")
+        console.print(t)

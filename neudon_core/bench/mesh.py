@@ -158,7 +158,7 @@ def fit_standin(mesh_path: Path, seconds: float = 90.0, batch: int = 2**14, prog
             opt.step()
             step += 1
             loss_v = float(loss.detach())
-            if prog and step % 10 == 0:
+            if prog:
                 prog.update(task, completed=min(int(time.perf_counter() - t0), int(seconds)), status=f"step {step}  L1 {loss_v:.4f}")
     finally:
         if prog:

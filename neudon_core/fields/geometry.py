@@ -56,7 +56,10 @@ class GeometryNet(nn.Module):
         return f, z, feats
 
     def sdf(self, x: torch.Tensor) -> torch.Tensor:
-        return self.forward(x)[0]
+        """f only (skips the z outputs: numerical gradients evaluate this 6 times per sample)."""
+        hpre = self.lin1(torch.cat([x, self.grid(x)], dim=-1))
+        a = nn.functional.softplus(hpre, beta=SOFTPLUS_BETA)
+        return a @ self.lin2.weight[0] + self.lin2.bias[0]
 
     def forward_with_grad(self, x: torch.Tensor):
         """-> (f, z, feats, grad f (N, 3)) with the gradient from the chain rule, no autograd on x."""

@@ -56,6 +56,7 @@ class StandInHashGrid(nn.Module):
         self.table = nn.Parameter(torch.empty(offs[-1], spec.n_features).uniform_(-spec.init_scale, spec.init_scale))
         self.register_buffer("mask", torch.ones(L), persistent=False)
         self.out_dim = L * spec.n_features
+        self._pow2 = all((sz & (sz - 1)) == 0 for sz, d in zip(sizes, dense) if not d)
 
     def level_mask(self, n_active: int) -> None:
         """Coarse-to-fine: zero the features of levels >= n_active (Neuralangelo)."""
@@ -64,41 +65,45 @@ class StandInHashGrid(nn.Module):
         self.mask.copy_(m)
 
     def _lookup(self, x: torch.Tensor):
+        """Per-dimension corner terms combined by broadcasting: the (N, L, 8) work is one add/xor + gather."""
         b = self.spec.bound
         u = ((x.clamp(-b, b) + b) / (2 * b))[:, None, :] * self.res[None, :, None]  # (N, L, 3)
-        i0 = torch.floor(u).long()
-        i0 = torch.minimum(i0, (self.res_i - 1)[None, :, None])
-        w = u - i0.to(u.dtype)  # (N, L, 3)
-        ic = i0[:, :, None, :] + self.corners[None, None]  # (N, L, 8, 3)
+        i0 = torch.minimum(torch.floor(u), (self.res - 1)[None, :, None])
+        w = u - i0  # (N, L, 3)
+        i0 = i0.long()
+        i01 = torch.stack([i0, i0 + 1], dim=-1)  # (N, L, 3, 2)
         r1 = (self.res_i + 1)[None, :, None]
-        dense_idx = ic[..., 0] + ic[..., 1] * r1 + ic[..., 2] * r1 * r1
-        hashed = (ic[..., 0] * PRIMES[0]) ^ (ic[..., 1] * PRIMES[1]) ^ (ic[..., 2] * PRIMES[2])
-        hashed = hashed % self.sizes[None, :, None]
-        idx = torch.where(self.dense[None, :, None], dense_idx, hashed) + self.offsets[None, :, None]
-        g = nn.functional.embedding(idx, self.table)  # (N, L, 8, F)
-        c = self.corners.to(u.dtype)  # (8, 3)
-        wc = c[None, None] * w[:, :, None, :] + (1 - c[None, None]) * (1 - w[:, :, None, :])  # (N, L, 8, 3)
-        return g, wc, c
+        # dense: x + y r1 + z r1^2; hashed: x p0 ^ y p1 ^ z p2 (mod size)
+        dx, dy, dz = i01[:, :, 0], i01[:, :, 1] * r1, i01[:, :, 2] * r1 * r1
+        dense_idx = dx[:, :, None, None, :] + dy[:, :, None, :, None] + dz[:, :, :, None, None]
+        hx, hy, hz = i01[:, :, 0] * PRIMES[0], i01[:, :, 1] * PRIMES[1], i01[:, :, 2] * PRIMES[2]
+        hashed = (hx[:, :, None, None, :] ^ hy[:, :, None, :, None] ^ hz[:, :, :, None, None])
+        hashed = hashed & (self.sizes[None, :, None, None, None] - 1) if self._pow2 else hashed % self.sizes[None, :, None, None, None]
+        idx = torch.where(self.dense[None, :, None, None, None], dense_idx, hashed) + self.offsets[None, :, None, None, None]
+        g = nn.functional.embedding(idx.reshape(x.shape[0], -1, 8), self.table)  # (N, L, 8, F); corner = (z, y, x) bits
+        wx = torch.stack([1 - w[..., 0], w[..., 0]], -1)  # (N, L, 2)
+        wy = torch.stack([1 - w[..., 1], w[..., 1]], -1)
+        wz = torch.stack([1 - w[..., 2], w[..., 2]], -1)
+        return g, (wx, wy, wz)
+
+    @staticmethod
+    def _weights(wx, wy, wz):
+        return (wz[:, :, :, None, None] * wy[:, :, None, :, None] * wx[:, :, None, None, :]).flatten(2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        g, wc, _ = self._lookup(x)
-        wt = wc.prod(-1)  # (N, L, 8)
-        feats = (g * wt[..., None]).sum(2) * self.mask[None, :, None]
+        g, (wx, wy, wz) = self._lookup(x)
+        wt = self._weights(wx, wy, wz)  # (N, L, 8)
+        feats = torch.einsum("nlc,nlcf->nlf", wt, g) * self.mask[None, :, None]
         return feats.reshape(x.shape[0], -1)
 
     def forward_with_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        g, wc, c = self._lookup(x)
-        wt = wc.prod(-1)
-        feats = (g * wt[..., None]).sum(2) * self.mask[None, :, None]
-        sign = 2 * c - 1  # d wc_k / d u_k
-        dw = torch.stack(
-            [sign[None, None, :, 0] * wc[..., 1] * wc[..., 2],
-             sign[None, None, :, 1] * wc[..., 0] * wc[..., 2],
-             sign[None, None, :, 2] * wc[..., 0] * wc[..., 1]], dim=-1)  # (N, L, 8, 3)
-        scale = (self.res / (2 * self.spec.bound) * self.mask)[None, :, None, None]  # du/dx, masked
+        g, (wx, wy, wz) = self._lookup(x)
+        wt = self._weights(wx, wy, wz)
+        feats = torch.einsum("nlc,nlcf->nlf", wt, g) * self.mask[None, :, None]
+        sgn = torch.tensor([-1.0, 1.0], device=x.device, dtype=wx.dtype)[None, None].expand_as(wx)
+        dw = torch.stack([self._weights(sgn, wy, wz), self._weights(wx, sgn, wz), self._weights(wx, wy, sgn)], -1)
+        scale = (self.res / (2 * self.spec.bound) * self.mask)[None, :, None, None]  # du/dx, masked levels off
         jac = torch.einsum("nlcf,nlck->nlfk", g, dw) * scale
-        # outside the bound the clamp makes the features constant
-        inside = (x.abs() < self.spec.bound).to(x.dtype)[:, None, None, :]
-        jac = jac * inside
+        inside = (x.abs() < self.spec.bound).to(x.dtype)[:, None, None, :]  # clamped outside: constant
         n = x.shape[0]
-        return feats.reshape(n, -1), jac.reshape(n, -1, 3)
+        return feats.reshape(n, -1), (jac * inside).reshape(n, -1, 3)

@@ -209,6 +209,7 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
     from skimage.measure import marching_cubes
 
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     res, block = int(cfg.res), int(cfg.block)
     lo, hi = (np.asarray(b, dtype=np.float64) for b in cfg.bounds)
     grid = _Grid(lo=lo, h=(hi - lo) / res, res=res)
@@ -370,6 +371,7 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         "faces": int(len(faces)),
         "faces_before_keep_largest": int(n_before_largest),
         "seconds": round(t_total, 3),
+        "cpu_seconds": round(time.process_time() - cpu0, 3),  # all threads; wall time suffers under contention
         "seconds_coarse": round(t_coarse, 3),
         "seconds_blocks": round(t_blocks, 3),
         "seconds_merge": round(t_merge, 3),

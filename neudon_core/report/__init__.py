@@ -1,1 +1,1 @@
-"""Human-facing outputs of the demo and benchmarks: mesh snapshots and markdown reports."""
+"""Human-facing outputs of the demo and benchmarks: mesh snapshots, markdown reports, machine info."""

@@ -83,7 +83,7 @@ class _ColmapLog:
         self.saved = (self.L.alsologtostderr, self.L.stderrthreshold)
         self.L.set_log_destination(self.L.INFO, str(folder / "colmap.INFO."))
         self.L.alsologtostderr = False
-        self.L.stderrthreshold = 2  # errors still reach the terminal
+        self.L.stderrthreshold = 3  # COLMAP's errors become our one-line InputError; the log keeps them
 
     def count(self, needle: str) -> int:
         n = 0

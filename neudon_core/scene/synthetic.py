@@ -287,7 +287,7 @@ def generate_scene(
             else:
                 missed += int(np.count_nonzero(r.alpha < 1.0))  # a closed room: should stay 0
             split = "test" if i % test_every == 0 else "train"
-            frames.append(Frame(file=f"images/{name}", camera=_to_world(cam, d.frame) if i == 2 else cam, mask=mask, split=split))
+            frames.append(Frame(file=f"images/{name}", camera=cam, mask=mask, split=split))
             bar.update(task, advance=1, status=f"{i + 1}/{n_views} views")
 
     scene = Scene(

@@ -1,0 +1,61 @@
+"""Pictures of a trained run on a held-out view: RGB, depth, normals and SDF uncertainty as separate PNGs.
+
+Reuses the trainer's own image renderer and panel colouring (`train.previews.preview_panels`), so the demo
+shows exactly what `neudon fit` previews show, one picture per file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..scene.images import write_image
+
+# panel title in train.previews -> file name in the report
+PANEL_FILES = {
+    "ground truth": "view_gt.png",
+    "rgb": "view_rgb.png",
+    "depth": "view_depth.png",
+    "normal": "view_normal.png",
+    "SDF variance (log)": "view_uncertainty.png",
+}
+
+
+def render_held_out(run_dir: str | Path, frame_index: int | None = None, width: int = 0, device: str | None = None) -> tuple[int, dict[str, np.ndarray]]:
+    """(frame index, the trainer's render_image() maps) of a held-out frame of a trained run."""
+    from ..device import pick_device
+    from ..train.checkpoint import load_fields
+    from ..train.trainer import Trainer
+
+    fields, cfg, scene, ck = load_fields(run_dir, device)
+    dev = next(fields.parameters()).device if device is None else pick_device(device)
+    trainer = Trainer(scene, cfg, dev)
+    trainer.fields.load_state_dict(fields.state_dict())
+    trainer.fields.eval()
+    trainer.step_i = int(ck["step"])
+    from ..train.stages import stage_at
+
+    trainer.apply_stage(stage_at(cfg, trainer.step_i))
+    if frame_index is None:
+        frame_index = (scene.split_indices("test") or scene.split_indices("train"))[0]
+    return frame_index, trainer.render_image(frame_index, width)
+
+
+def save_view_pngs(maps: dict[str, np.ndarray], out_dir: str | Path) -> dict[str, Path]:
+    """One PNG per panel (names in PANEL_FILES); the uncertainty one only when the run has phi_u."""
+    from ..train.previews import preview_panels
+
+    out = Path(out_dir)
+    written: dict[str, Path] = {}
+    for title, img in preview_panels(maps):
+        name = PANEL_FILES.get(title)
+        if name is None:
+            continue
+        written[name.removeprefix("view_").removesuffix(".png")] = write_image(out / name, np.clip(img, 0.0, 1.0))
+    return written
+
+
+def view_psnr(maps: dict[str, np.ndarray]) -> float:
+    mse = float(((np.clip(maps["rgb"], 0, 1) - maps["gt"]) ** 2).mean())
+    return float(-10 * np.log10(max(mse, 1e-12)))
