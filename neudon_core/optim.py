@@ -103,8 +103,9 @@ class LazyAdamW(torch.optim.Optimizer):
             pr = flat_p.index_select(0, r)
             if "moments" in state:
                 mv = state["moments"].index_select(0, r)
-                _adamw(pr, mv[:, :F], mv[:, F:], gr, hyper, bc)
-                state["moments"].index_copy_(0, r, mv)
+                mr, vr = mv[:, :F].contiguous(), mv[:, F:].contiguous()  # strided maths is slow on CPU
+                _adamw(pr, mr, vr, gr, hyper, bc)
+                state["moments"].index_copy_(0, r, torch.cat([mr, vr], dim=1, out=mv))
             else:
                 mr, vr = m.index_select(0, r), v.index_select(0, r)
                 _adamw(pr, mr, vr, gr, hyper, bc)

@@ -205,3 +205,23 @@ def test_out_of_box_points_are_clamped():
     assert torch.allclose(y, y_in)
     (g,) = torch.autograd.grad(y.sum(), x)
     assert g[0, 0] == 0 and g[0, 1] == 0 and math.isfinite(g[0, 2].item())
+
+
+def test_bench_case_runs_and_reports_phases():
+    from neudon_core.bench.encoding import run_case
+
+    r = run_case("cpu", "fast", 480, repeats=1, warmup=0, device_name="cpu")
+    assert r.points == 480 and r.forward_s > 0 and r.backward_s > 0 and r.step_s > 0
+    assert r.total_s == pytest.approx(r.forward_s + r.backward_s + r.step_s)
+
+
+def test_bench_cli_rejects_unknown_size_with_exit_2(monkeypatch, capsys):
+    import sys
+
+    from neudon_cli import app as cli
+
+    monkeypatch.setattr(sys, "argv", ["neudon", "bench", "encoding", "--sizes", "huge"])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    assert e.value.code == 2
+    assert "unknown size" in capsys.readouterr().err

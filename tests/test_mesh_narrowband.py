@@ -55,24 +55,29 @@ def test_narrow_band_equals_dense_and_is_watertight(name):
     assert m.volume > 0
     assert len(np.unique(r.vertices, axis=0)) == len(r.vertices)
     assert r.stats["blocks_with_surface"] > 1  # seams were really crossed
+    assert r.stats["mode"] == "narrow-band" and r.stats["coarse_cell"] >= 4
     assert r.stats["sdf_samples"] < 0.25 * r.stats["dense_samples"]
 
 
-@pytest.mark.parametrize("res,block", [(101, 32), (37, 128), (64, 7)])
-def test_any_positive_resolution_and_block(res, block):
-    field = SphereSDF(0.55, center=(0.03, -0.02, 0.01))
-    r = extract_mesh(field, res=res, block=block, colors=False, uncertainty=False, progress=False)
+@pytest.mark.parametrize("res,block,mode", [(101, 32, "narrow-band"), (37, 128, "narrow-band"), (64, 7, "dense"), (1, 128, "dense")])
+def test_any_positive_resolution_and_block(res, block, mode):
+    # res 1 is a single cell: a sphere around one of its corners cuts it (an open patch)
+    field = SphereSDF(0.55, center=(0.03, -0.02, 0.01)) if res > 1 else SphereSDF(1.0, center=(-1, -1, -1))
+    # coarse_cells=8 lets these small grids use the hierarchy; an odd block has no coarse level (dense)
+    r = extract_mesh(field, res=res, block=block, colors=False, uncertainty=False, progress=False, coarse_cells=8)
+    assert r.stats["mode"] == mode
     v_ref, _ = dense_reference(field, res)
     cd, dmax = chamfer_voxels(r.vertices, v_ref, 2.0 / res)
     assert dmax < 1e-3
     assert len(r.vertices) == len(v_ref)
-    assert trimesh.Trimesh(r.vertices, r.faces, process=False).is_watertight
+    assert trimesh.Trimesh(r.vertices, r.faces, process=False).is_watertight == (res > 1)
 
 
 def test_dense_mode_matches_narrow_band():
     field = TorusSDF()
-    a = extract_mesh(field, res=64, block=16, colors=False, uncertainty=False, progress=False)
+    a = extract_mesh(field, res=64, block=16, colors=False, uncertainty=False, progress=False, coarse_cells=8)
     b = extract_mesh(field, res=64, block=16, colors=False, uncertainty=False, progress=False, dense=True)
+    assert (a.stats["mode"], b.stats["mode"]) == ("narrow-band", "dense")
     assert b.stats["sdf_samples"] >= 65**3
     assert a.stats["sdf_samples"] < b.stats["sdf_samples"]
     assert len(a.vertices) == len(b.vertices) and len(a.faces) == len(b.faces)
@@ -82,8 +87,9 @@ def test_dense_mode_matches_narrow_band():
 def test_keep_largest_is_global_not_per_block():
     big, small = SphereSDF(0.5, center=(-0.3, 0, 0)), SphereSDF(0.15, center=(0.7, 0.5, 0.5))
     both = CallableField(lambda x: torch.minimum(big.sdf(x), small.sdf(x)))
-    r_all = extract_mesh(both, res=96, block=16, colors=False, uncertainty=False, progress=False)
-    r = extract_mesh(both, res=96, block=16, colors=False, uncertainty=False, progress=False, keep_largest=True)
+    kw = dict(res=96, block=16, colors=False, uncertainty=False, progress=False, coarse_cells=8)
+    r_all = extract_mesh(both, **kw)
+    r = extract_mesh(both, keep_largest=True, **kw)
     assert r.stats["faces"] < r_all.stats["faces"]
     # the big sphere spans many blocks and survives whole; the small one is gone
     assert np.abs(np.linalg.norm(r.vertices - [-0.3, 0, 0], axis=1) - 0.5).max() < 0.02
@@ -113,7 +119,7 @@ def test_colors_need_a_surface_field():
 
 def test_vertex_attributes_come_from_the_field():
     field = SphereSDF(0.6)
-    r = extract_mesh(field, res=48, block=16, progress=False)
+    r = extract_mesh(field, res=48, block=16, progress=False, coarse_cells=8)
     n = r.vertices / np.linalg.norm(r.vertices, axis=1, keepdims=True)
     # colour = 0.5 + 0.5 * normal of the analytic field, quantised to uint8
     assert np.abs(r.colors.astype(np.float64) / 255 - (0.5 + 0.5 * n)).max() < 0.01

@@ -143,3 +143,18 @@ def test_lazy_fit_follows_the_dense_reference_curve():
     noise = (ref_other / ref).log().abs()
     assert dev.max() < 0.12, fast / ref
     assert dev.max() <= 2 * noise.max() + 0.03, (fast / ref, ref_other / ref)
+
+
+def test_dense_then_sparse_gradients_on_one_parameter():
+    torch.manual_seed(0)
+    p = torch.nn.Parameter(torch.randn(12, 3))
+    q = torch.nn.Parameter(p.detach().clone())
+    op, oq = LazyAdamW([p], lr=0.05), LazyAdamW([q], lr=0.05)
+    g1 = torch.randn(12, 3)
+    p.grad, q.grad = g1.clone(), g1.clone()
+    op.step(), oq.step()
+    v = torch.randn(12, 3)
+    p.grad = sparse_grad(list(range(12)), v, 12)  # every row touched: must equal the dense update
+    q.grad = v.clone()
+    op.step(), oq.step()
+    assert torch.allclose(p, q, atol=1e-7)

@@ -24,15 +24,19 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         stop_at: Optional[int] = typer.Option(None, "--stop-at", help="stop after this step with a checkpoint"),
         device: Optional[str] = typer.Option(None, "--device", help="cuda, cpu or auto"),
     ) -> None:
+        from neudon_core.scene.model import Scene
         from neudon_core.train import fit, resolve_config
 
+        Scene.load(scene)  # a scene that fails validation stops here, before anything is printed or written
         run_dir = out or Path("runs") / f"{scene.resolve().name}-{preset or 'neudonatello'}"
         explicit = preset is not None or profile is not None or iters is not None or bool(set_)
         cfg = resolve_config(preset or "neudonatello", profile, iters, list(set_)) if (explicit or not resume) else None
-        if cfg is not None:
-            console.print(f"[bold]fit[/] {scene} -> {run_dir}  preset [cyan]{cfg.preset}[/]  profile [cyan]{cfg.profile}[/]  "
-                          f"{cfg.train.iters} iterations, {cfg.train.rays} rays", highlight=False)
-        res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device)
+
+        def header(c, step: int, dev: str) -> None:
+            console.print(f"[bold]fit[/] {scene} -> {run_dir}  preset [cyan]{c.preset}[/]  profile [cyan]{c.profile}[/]  "
+                          f"{c.train.iters} iterations from step {step}, {c.train.rays} rays, {dev}", highlight=False)
+
+        res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device, on_start=header)
         t = Table(title=f"neudon fit: {res.status}")
         t.add_column("run")
         t.add_column("step", justify="right")

@@ -137,7 +137,7 @@ def spot_sdf_samples(mesh_path: Path, n: int = 1_000_000, seed: int = 0) -> tupl
     return pts, d.astype(np.float32)
 
 
-def fit_standin(mesh_path: Path, seconds: float = 90.0, batch: int = 2**14, progress: bool = True) -> tuple[HashGridSDF, dict[str, float]]:
+def fit_standin(mesh_path: Path, seconds: float = 90.0, batch: int = 2**12, progress: bool = True) -> tuple[HashGridSDF, dict[str, float]]:
     """Fit the stand-in to the mesh SDF with an L1 loss for a fixed wall-clock budget."""
     torch.manual_seed(0)
     pts, d = spot_sdf_samples(mesh_path)
@@ -283,7 +283,7 @@ def run_mesh_bench(cfg: MeshBenchConfig, progress: bool = True) -> dict[str, Any
         console.print(f"[bold]narrow band at {cfg.res}^3[/] (fresh process)")
         report["high"] = _run_worker(dict(spec, jobs=[{"name": "narrow", "res": cfg.res}]), tmp, "high")
         console.print(f"[bold]narrow band vs dense blockwise at {cfg.compare_res}^3[/] (one fresh process)")
-        cmp_jobs = [{"name": "narrow", "res": cfg.compare_res, "colors": False}, {"name": "dense", "res": cfg.compare_res, "colors": False}]
+        cmp_jobs = [{"name": "narrow", "res": cfg.compare_res, "colors": False}, {"name": "dense", "res": cfg.compare_res, "colors": False, "dense": True}]
         report["compare"] = _run_worker(dict(spec, jobs=cmp_jobs), tmp, "compare")
     c = report["compare"]
     report["speedup_vs_dense"] = round(c["dense"]["seconds"] / max(c["narrow"]["seconds"], 1e-9), 2)

@@ -76,10 +76,18 @@ class _Interp(torch.autograd.Function):
     @staticmethod
     def forward(ctx, table: Tensor, weights: Tensor, idx: Tensor) -> Tensor:
         La, N, _, K = weights.shape
-        out = table.new_empty((La, N, K, table.shape[1]))
-        for lvl in range(La):
-            g = table.index_select(0, idx[lvl].reshape(-1)).view(N, 8, -1)  # (N, 8, F)
-            torch.bmm(weights[lvl].transpose(1, 2), g, out=out[lvl])  # (N, K, 8) @ (N, 8, F)
+        F = table.shape[1]
+        if K == 1:  # one CSR x dense product for all levels: no (N, 8, F) gathered copy at all
+            crow = torch.arange(0, La * N * 8 + 1, 8, device=idx.device)
+            a = torch.sparse_csr_tensor(
+                crow, idx.reshape(-1), weights.reshape(-1), (La * N, table.shape[0]), check_invariants=False
+            )
+            out = (a @ table).view(La, N, 1, F)
+        else:
+            out = table.new_empty((La, N, K, F))
+            for lvl in range(La):
+                g = table.index_select(0, idx[lvl].reshape(-1)).view(N, 8, F)
+                torch.bmm(weights[lvl].transpose(1, 2), g, out=out[lvl])  # (N, K, 8) @ (N, 8, F)
         ctx.save_for_backward(table, weights, idx)
         return out
 
@@ -91,18 +99,22 @@ class _Interp(torch.autograd.Function):
         grad_table = grad_w = None
         if ctx.needs_input_grad[0]:
             with torch.no_grad():
-                all_rows, all_vals = [], []
-                for lvl in range(La):
-                    rows, order, crow = _segments(idx[lvl].reshape(-1))
+                grad = grad.contiguous()
+                segs = [_segments(idx[lvl].reshape(-1)) for lvl in range(La)]
+                rows = torch.cat([seg[0] for seg in segs])
+                vals = grad.new_empty((rows.numel(), F))
+                start = 0
+                for lvl, (r, order, crow) in enumerate(segs):
                     # corner entry (n, c) contributes sum_k W[n, c, k] * grad[n, k]: K CSR entries per corner
-                    cols = ((order // 8) * K)[:, None] + torch.arange(K, device=idx.device)
-                    vals = weights[lvl].reshape(N * 8, K).index_select(0, order)
-                    a = torch.sparse_csr_tensor(
-                        crow * K, cols.reshape(-1), vals.reshape(-1), (rows.numel(), N * K), check_invariants=False
-                    )
-                    all_rows.append(rows)
-                    all_vals.append(a @ grad[lvl].reshape(N * K, F))
-                grad_table = sparse_rows(torch.cat(all_rows), torch.cat(all_vals), table.shape[0])
+                    if K == 1:
+                        cols = order // 8
+                    else:
+                        cols = (((order // 8) * K)[:, None] + torch.arange(K, device=idx.device)).reshape(-1)
+                    w = weights[lvl].reshape(N * 8, K).index_select(0, order).reshape(-1)
+                    a = torch.sparse_csr_tensor(crow * K, cols, w, (r.numel(), N * K), check_invariants=False)
+                    torch.mm(a, grad[lvl].reshape(N * K, F), out=vals[start : start + r.numel()])
+                    start += r.numel()
+                grad_table = sparse_rows(rows, vals, table.shape[0])
         if ctx.needs_input_grad[1]:
             # differentiable (for double backward): d out / d W[l, n, c, k] = table[idx[l, n, c]] . grad[l, n, k]
             g = row_gather(table, idx.reshape(-1)).view(La * N, 8, F)

@@ -219,7 +219,8 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
 
     # ---- coarse stage: which blocks can hold surface ------------------------------------------------
     S = 1 if cfg.dense else _coarse_size(res, block, cfg.coarse_cells)
-    if cfg.dense:
+    dense = cfg.dense or S == 1  # a grid too small for a coarse level: the band would cost more than dense
+    if dense:
         active_blocks = [tuple(b) for b in np.ndindex(nb, nb, nb)]
         coarse_act = None
         fmin, fmax = math.inf, -math.inf
@@ -236,6 +237,9 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         active_blocks = [tuple(b) for b in np.argwhere(blk_any)]
     t_coarse = time.perf_counter() - t0
 
+    if not active_blocks:
+        _no_surface(lo, hi, res, fmin, fmax)
+
     verts_parts: list[np.ndarray] = []
     keys_parts: list[np.ndarray] = []
     faces_parts: list[np.ndarray] = []
@@ -251,7 +255,7 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         for b in active_blocks:
             origin = np.asarray(b, dtype=np.int64) * block
             n = np.minimum(block, res - origin)  # cells of this block per axis
-            if cfg.dense:
+            if dense:
                 fine = None
             else:
                 per = block // S
@@ -317,15 +321,7 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
     t_blocks = time.perf_counter() - t0 - t_coarse
 
     if not faces_parts:
-        lo_s = ",".join(f"{x:g}" for x in lo)
-        hi_s = ",".join(f"{x:g}" for x in hi)
-        if fmin > 0:
-            why = f"the SDF is positive everywhere sampled (min {fmin:.4g})"
-        elif fmax < 0:
-            why = f"the SDF is negative everywhere sampled (max {fmax:.4g})"
-        else:
-            why = f"no zero crossing was found on the {res}^3 grid"
-        raise NoSurfaceError(f"no surface inside the bounds ({lo_s}) .. ({hi_s}): {why}")
+        _no_surface(lo, hi, res, fmin, fmax)
 
     # ---- merge seam vertices by their grid-edge key --------------------------------------------------
     keys = np.concatenate(keys_parts)
@@ -359,7 +355,7 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
     stats = {
         "res": res,
         "block": block,
-        "mode": "dense" if cfg.dense else "narrow-band",
+        "mode": "dense" if dense else "narrow-band",
         "coarse_cell": S,
         "margin": cfg.margin,
         "blocks_total": nb**3,
@@ -382,6 +378,18 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
     if ev.device.type == "cuda":
         stats["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated(ev.device) / 2**20, 1)
     return MeshResult(vertices=vertices, faces=faces, colors=cols, variance=var, stats=stats)
+
+
+def _no_surface(lo: np.ndarray, hi: np.ndarray, res: int, fmin: float, fmax: float) -> None:
+    lo_s = ",".join(f"{x:g}" for x in lo)
+    hi_s = ",".join(f"{x:g}" for x in hi)
+    if fmin > 0:
+        why = f"the SDF is positive everywhere sampled (min {fmin:.4g})"
+    elif fmax < 0:
+        why = f"the SDF is negative everywhere sampled (max {fmax:.4g})"
+    else:
+        why = f"no zero crossing was found on the {res}^3 grid"
+    raise NoSurfaceError(f"no surface inside the bounds ({lo_s}) .. ({hi_s}): {why}")
 
 
 def peak_rss_mb() -> float:

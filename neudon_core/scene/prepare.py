@@ -99,6 +99,7 @@ class _ColmapLog:
 
     def close(self) -> None:
         self.L.alsologtostderr, self.L.stderrthreshold = self.saved
+        self.L.set_log_destination(self.L.INFO, "")  # the temp folder is about to go
 
 
 def _run_polled(fn: Callable[[], Any], poll: Callable[[], None], every: float = 0.5) -> Any:
@@ -154,15 +155,20 @@ def run_sfm(images_dir: Path, names: list[str], work: Path, cfg: SfmConfig, log:
         t0 = time.perf_counter()
         mo = pycolmap.FeatureMatchingOptions()
         mo.num_threads = int(cfg.num_threads)
-        task = prog.add_task("matching", total=None, status=rep.matcher)
         if rep.matcher == "sequential":
             po = pycolmap.SequentialPairingOptions()
             po.overlap = int(cfg.sequential_overlap)
             call = lambda: pycolmap.match_sequential(str(db), matching_options=mo, pairing_options=po)  # noqa: E731
+            total, needle = n, "Processing image"
         else:
-            call = lambda: pycolmap.match_exhaustive(str(db), matching_options=mo)  # noqa: E731
-        _run_polled(call, lambda: prog.update(task, status=f"{rep.matcher}, {time.perf_counter() - t0:.0f}s"))
-        prog.update(task, total=1, completed=1, status=rep.matcher)
+            po = pycolmap.ExhaustivePairingOptions()
+            nb = -(-n // int(po.block_size))
+            call = lambda: pycolmap.match_exhaustive(str(db), matching_options=mo, pairing_options=po)  # noqa: E731
+            total, needle = nb * nb, "Processing block"
+        task = prog.add_task("matching", total=total, status=rep.matcher)
+        # COLMAP logs a line as each block / image *starts*, so the finished count is one less.
+        _run_polled(call, lambda: prog.update(task, completed=max(0, min(total, log.count(needle)) - 1)))
+        prog.update(task, completed=total)
         rep.seconds["matching"] = time.perf_counter() - t0
 
         # 3. mapping

@@ -2,7 +2,8 @@
 
 `paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller, so the demo object
 trains in minutes on 2 cores. Deviations of `cpu` from `paper` (sizes and schedules only):
-- grid 12 levels x 2 features, table 2^15, finest 512 (paper: 16 x 8, 2^19, 2048): ~9x fewer gathers;
+- grid 8 levels x 4 features, table 2^16, finest 512 (paper: 16 x 8, 2^19, 2048): the cost is per
+  (point, level, corner), so fewer, wider levels; dense table gradient (the sparse path sorts, slow on CPU);
 - MLPs 64 wide, colour 2 hidden layers (paper 256 / 4): CPU matmuls dominate otherwise;
 - proposal samples (64, 32) then 32 final (paper (256, 96) then 48);
 - N_mc kept at 10 (it is cheap: colours are not re-run per draw);
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -94,7 +94,7 @@ class LossConfig:
     nll_gamma: float = 0.5
     nll_eps: float = 1e-3
     eikonal: float = 0.01
-    bias: float = -1.0  # -1: by scene kind (outdoor 0.2, indoor ramp 0.001 -> 0.1, object 0.1)
+    bias: float = -1.0  # -1: by scene kind (outdoor 0.2; indoor and objects ramp 0.001 -> 0.1)
     bias_ramp: tuple = (0.001, 0.1)
     bias_ramp_frac: float = 10_000 / 300_000
     bias_eps: float = 5e-4
@@ -183,7 +183,8 @@ class Config:
 
 def _apply_cpu(cfg: Config) -> None:
     g = cfg.grid
-    g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res = 12, 2, 15, 16, 512
+    g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res = 8, 4, 16, 16, 512
+    g.impl = "reference"  # dense table gradient: on CPU a small table beats the sparse path (measured 2x)
     m = cfg.model
     m.geo_hidden = m.z_dim = m.unc_hidden = m.color_hidden = 64
     m.color_layers = 2
@@ -366,6 +367,3 @@ def config_diff(a: Config, b: Config) -> dict[str, tuple[Any, Any]]:
     fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())
     return {k: (fa[k], fb.get(k)) for k in fa if k not in ("preset", "profile") and fa[k] != fb.get(k)}
 
-
-def _unused() -> typing.Any:  # keep typing import honest for type checkers
-    return None

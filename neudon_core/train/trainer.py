@@ -302,7 +302,8 @@ def _trim_log(run_dir: Path, step: int) -> None:
 
 
 def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None, resume: bool = False,
-        stop_at: int | None = None, device: str | None = None, show_progress: bool = True) -> FitResult:
+        stop_at: int | None = None, device: str | None = None, show_progress: bool = True,
+        on_start=None) -> FitResult:
     """Train (or resume) one run. `stop_at` ends after that step with a checkpoint (status 'stopped')."""
     from .previews import save_preview
 
@@ -345,6 +346,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         _write_info(run_dir, scene, cfg, trainer.step_i, status, **extra)
 
     _write_info(run_dir, scene, cfg, trainer.step_i, "running", device=str(dev))
+    if on_start is not None:
+        on_start(cfg, trainer.step_i, str(dev))
     t0 = time.perf_counter()
     start_step = trainer.step_i
     times: list[float] = []

@@ -40,6 +40,8 @@ def read_scene(fmt: str, path: Path, out: Path, opts: ReaderOptions | None = Non
         raise ConfigError(f"unknown input format {fmt!r} (expected one of {', '.join(READERS)})") from None
     opts = opts or ReaderOptions()
     opts.scene_kind("object")  # an unknown --kind fails before any file is written
+    if opts.background not in ("white", "black"):
+        raise ConfigError(f"unknown background {opts.background!r} (expected white or black)")
     return reader(Path(path), Path(out), opts)
 
 

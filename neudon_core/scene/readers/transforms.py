@@ -141,7 +141,7 @@ def read_transforms_files(
     """The shared core: `files` = [(json path, split)]; `test_key` names a list of test frames in the json."""
     out = Path(out)
     rows = []
-    glob: dict[str, Any] = {}
+    intr: dict[Path, dict[str, Any]] = {}
     for js, split in files:
         d = _load_json(js)
         root = image_root or js.parent
@@ -149,7 +149,7 @@ def read_transforms_files(
         if test_key and isinstance(d.get(test_key), list):
             tf = [{**fr, "is_bad": False} for fr in d[test_key]]
             rows += _collect(js, {"frames": tf}, "test", root, mask_root or root, skip_bad, len(rows))
-        glob.setdefault(js, {k: d[k] for k in _INTR if k in d})
+        intr.setdefault(js, {k: d[k] for k in _INTR if k in d})
         if points is None and d.get("ply_file_path"):
             points = _read_points(js.parent / d["ply_file_path"])
     first_js = files[0][0]
@@ -167,7 +167,7 @@ def read_transforms_files(
                 )
     items = []
     for (idx, src, msrc, fr, split, js), wh in zip(rows, sizes):
-        lens = _lens(js, idx, glob[js], fr, wh)
+        lens = _lens(js, idx, intr[js], fr, wh)
         c2w = opengl_to_opencv(orthonormal_c2w(fr["transform_matrix"], f"{js}: frame {idx}"))
         root = image_root or js.parent
         try:

@@ -1,0 +1,90 @@
+"""Fields: geometric init vs an exact sphere, analytic vs numerical vs autograd gradients, Lipschitz, scale."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from neudon_core.fields.color import ColorNet, LipschitzLinear
+from neudon_core.fields.geometry import GeometryNet
+from neudon_core.fields.grid_standin import GridSpec
+from neudon_core.fields.scale import ScaleNet
+from neudon_core.fields.uncertainty import UncertaintyNet
+
+SPEC = GridSpec(4, 2, 12, 8, 64, 1.0, 1e-4)
+
+
+def _shell_points(n=2000):
+    torch.manual_seed(1)
+    d = torch.nn.functional.normalize(torch.randn(n, 3), dim=-1)
+    return d * (0.2 + 0.7 * torch.rand(n, 1))
+
+
+@pytest.mark.parametrize("impl", ["standin", "reference"])
+@pytest.mark.parametrize("inside_out", [False, True])
+def test_geometric_init_gradients_agree_with_sphere(impl, inside_out):
+    torch.manual_seed(0)
+    geo = GeometryNet(SPEC, hidden=256, z_dim=32, sphere_radius=0.5, inside_out=inside_out, grid_impl=impl)
+    x = _shell_points()
+    exact_f = x.norm(dim=-1) - 0.5
+    exact_g = torch.nn.functional.normalize(x, dim=-1)
+    if inside_out:
+        exact_f, exact_g = -exact_f, -exact_g
+    with torch.no_grad():
+        f, _, _, g_an = geo.forward_with_grad(x)
+        g_num, _ = geo.numerical_grad(x, torch.full((x.shape[0],), 1e-3))
+    # the init is an approximate sphere: sign, shape and normals follow it
+    assert (f - exact_f).abs().mean() < 0.1
+    assert (torch.sign(f) == torch.sign(exact_f)).float()[exact_f.abs() > 0.15].mean() > 0.99
+    assert torch.nn.functional.cosine_similarity(g_an, exact_g).mean() > 0.98
+    assert torch.nn.functional.cosine_similarity(g_num, exact_g).mean() > 0.98
+    assert (g_an - g_num).abs().max() < 5e-3
+
+
+@pytest.mark.parametrize("impl", ["standin", "reference"])
+def test_analytic_gradient_equals_autograd_after_training_noise(impl):
+    torch.manual_seed(0)
+    geo = GeometryNet(SPEC, hidden=32, z_dim=8, grid_impl=impl)
+    with torch.no_grad():
+        geo.grid.table.normal_(0, 0.1)
+        geo.lin1.weight[:, 3:].normal_(0, 0.3)  # the init zeroes these; training does not
+    x = _shell_points(500).requires_grad_(True)
+    f = geo.sdf(x)
+    g_auto = torch.autograd.grad(f.sum(), x)[0]
+    _, _, _, g_an = geo.forward_with_grad(x.detach())
+    assert torch.allclose(g_an, g_auto, atol=1e-4)
+    # and the analytic gradient trains the table with one ordinary backward
+    ((g_an.norm(dim=-1) - 1) ** 2).mean().backward()
+    assert geo.grid.table.grad is not None and geo.grid.table.grad.abs().sum() > 0
+
+
+def test_lipschitz_rows_bounded_and_loss_is_product():
+    torch.manual_seed(0)
+    layer = LipschitzLinear(10, 6)
+    with torch.no_grad():
+        layer.kappa.fill_(-1.0)  # softplus(-1) ~ 0.31: forces a rescale
+    x = torch.eye(10)
+    w_hat = layer(x).T - layer.lin.bias[:, None]  # columns of the effective matrix
+    assert torch.all(w_hat.abs().sum(1) <= layer.bound() + 1e-5)
+    net = ColorNet(z_dim=4, n_images=3, hidden=8, layers=2, appearance_dim=2, dir_freq=1)
+    prod = torch.ones(())
+    for lyr in net.layers:
+        prod = prod * torch.nn.functional.softplus(lyr.kappa)
+    assert torch.allclose(net.lipschitz_loss(), prod)
+    out = net(torch.zeros(5, 3), torch.zeros(5, 4), torch.zeros(5, 3), torch.ones(5, 3), None)
+    assert out.shape == (5, 3) and torch.all((out > 0) & (out < 1))
+
+
+@pytest.mark.parametrize("cond,dim", [("position", 8), ("position+direction", 8 + 3 + 12),
+                                      ("position+direction+uncertainty", 8 + 3 + 12 + 1)])
+def test_scale_conditioning_inputs(cond, dim):
+    net = ScaleNet(8, cond, init=0.1, floor=1e-3)
+    assert net.lin.in_features == dim
+    s = net(torch.randn(4, 8), torch.nn.functional.normalize(torch.randn(4, 3), dim=-1), torch.full((4,), 1e-4))
+    assert torch.all(s > 1e-3) and torch.allclose(s, torch.full_like(s, 0.1), rtol=0.2)
+
+
+def test_uncertainty_positive_with_floor():
+    net = UncertaintyNet(in_feats=6, hidden=16, layers=2, floor=1e-6, init_var=1e-4)
+    v = net(torch.randn(50, 3), torch.randn(50, 6))
+    assert torch.all(v >= 1e-6) and torch.allclose(v.mean(), torch.tensor(1e-4), rtol=0.2)

@@ -1,0 +1,230 @@
+"""`neudon fit`: stages, presets, resume, checkpoints, NaN guard, bad input (tiny scene, a few steps)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from neudon_core.errors import ConfigError, InputError, TrainingError
+from neudon_core.fields.surface import SurfaceField
+from neudon_core.runs import checkpoint_path
+from neudon_core.scene.model import Scene
+from neudon_core.train import config_diff, fit, resolve_config
+from neudon_core.train import trainer as trainer_mod
+from neudon_core.train.checkpoint import load_checkpoint, load_surface_field
+from neudon_core.train.config import PRESETS
+from neudon_core.train.stages import stage_settings, switch_step
+from neudon_core.train.trainer import Trainer
+
+TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
+        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
+        "train.log_every=5", "train.preview_every=0", "train.eval_views=0", "train.ckpt_every=20", "train.chunk=512"]
+
+
+@pytest.fixture(scope="module")
+def tiny_scene(tmp_path_factory) -> Path:
+    from neudon_core.scene.synthetic import generate_scene
+
+    out = tmp_path_factory.mktemp("fit") / "scene"
+    generate_scene(out, kind="object", n_views=6, width=24, height=24, spp=1, mesh_resolution=48, progress=False,
+                   test_every=3)
+    return out
+
+
+def tiny(preset="neudonatello", iters=20, extra=()):
+    return resolve_config(preset, "cpu", iters, TINY + list(extra))
+
+
+def test_stage_switch_changes_exactly_what_method_lists():
+    cfg = resolve_config("neudonatello", "cpu", 100)
+    s1, s2 = stage_settings(cfg, 1), stage_settings(cfg, 2)
+    changed = {k for k in s1 if s1[k] != s2[k]}
+    assert changed == {"density", "grad_mode", "nll", "bias", "smooth", "lipschitz", "adaptive", "uncertainty_frozen"}
+    assert (s1["density"], s2["density"]) == ("volsdf", "tuvr")
+    assert (s1["grad_mode"], s2["grad_mode"]) == ("numerical", "analytic")
+    assert s1["nll"] == 0.01 and s2["nll"] == 0.0 and s1["bias"] and not s2["bias"]
+    assert s2["smooth"] == 0.005 and s2["lipschitz"] == 1e-5 and s1["smooth"] == s1["lipschitz"] == 0
+    assert not s1["adaptive"] and s2["adaptive"] and s2["uncertainty_frozen"]
+    assert switch_step(cfg) == 50
+
+
+def test_nll_gradient_reaches_uncertainty_only_in_stage1(tiny_scene):
+    cfg = tiny(iters=10)
+    tr = Trainer(Scene.load(tiny_scene), cfg, torch.device("cpu"))
+    rec = tr.step()  # stage 1
+    assert rec["stage"] == 1 and "nll" in rec
+    g1 = [p.grad for p in tr.fields.uncertainty.parameters()]
+    assert all(g is not None for g in g1) and sum(float(g.abs().sum()) for g in g1) > 0
+    before = [p.detach().clone() for p in tr.fields.uncertainty.parameters()]
+    tr.step_i = switch_step(cfg)
+    rec = tr.step()  # stage 2: frozen, no NLL
+    assert rec["stage"] == 2 and "nll" not in rec and "smooth" in rec and "lipschitz" in rec
+    assert all(p.grad is None and not p.requires_grad for p in tr.fields.uncertainty.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(before, tr.fields.uncertainty.parameters()))
+
+
+def test_baseline_differs_exactly_by_uncertainty_modules():
+    diff = config_diff(resolve_config("baseline", "cpu"), resolve_config("neudonatello", "cpu"))
+    assert set(diff) == {"model.uncertainty", "loss.adaptive", "model.scale_conditioning"}
+    assert diff["model.scale_conditioning"] == ("position", "position+direction+uncertainty")
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_every_preset_runs(tiny_scene, preset):
+    cfg = tiny(preset, iters=4)
+    tr = Trainer(Scene.load(tiny_scene), cfg, torch.device("cpu"))
+    recs = [tr.step() for _ in range(4)]
+    assert all(not r.get("skipped") and r["loss"] == r["loss"] for r in recs)
+    assert {r["stage"] for r in recs} == ({1} if cfg.train.stage_switch >= 1 else {1, 2})
+
+
+def _params(run_dir):
+    return load_checkpoint(checkpoint_path(run_dir))["fields"]
+
+
+def test_resume_matches_straight_run(tiny_scene, tmp_path):
+    cfg = tiny(iters=100)
+    a, b = tmp_path / "straight", tmp_path / "resumed"
+    fit(tiny_scene, a, cfg, show_progress=False)
+    r1 = fit(tiny_scene, b, cfg, stop_at=50, show_progress=False)
+    assert r1.status == "stopped" and r1.step == 50
+    assert json.loads((b / "run.json").read_text())["status"] == "stopped"
+    r2 = fit(tiny_scene, b, None, resume=True, show_progress=False)
+    assert r2.status == "done" and r2.step == 100
+    pa, pb = _params(a), _params(b)
+    assert pa.keys() == pb.keys()
+    worst = max(float((pa[k] - pb[k]).abs().max()) for k in pa if pa[k].numel())
+    assert worst <= 1e-6, worst
+    # the log has one entry per logged step, none doubled by the resume
+    steps = [json.loads(line)["step"] for line in (b / "log.jsonl").read_text().splitlines()]
+    assert steps == sorted(set(steps)) and steps[-1] == 100
+
+
+def test_surface_field_of_a_run(tiny_scene, tmp_path):
+    cfg = tiny(iters=6, extra=["train.eval_views=1", "train.preview_every=3"])
+    res = fit(tiny_scene, tmp_path / "run", cfg, show_progress=False)
+    assert res.psnr_test is not None and res.psnr_test > 0
+    assert len(list((tmp_path / "run" / "previews").glob("*.png"))) >= 2
+    field, scene = load_surface_field(tmp_path / "run")
+    assert isinstance(field, SurfaceField) and scene.kind == "object"
+    x = torch.rand(100, 3) - 0.5
+    f, g = field.sdf_grad(x)
+    assert f.shape == (100,) and g.shape == (100, 3) and torch.allclose(f, field.sdf(x), atol=1e-5)
+    c = field.color(x, torch.nn.functional.normalize(g, dim=-1))
+    assert c.shape == (100, 3) and torch.all((c >= 0) & (c <= 1))
+    v = field.variance(x)
+    assert v.shape == (100,) and torch.all(v > 0)
+    info = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert {"scene", "preset", "profile", "step", "iters", "status"} <= set(info) and info["status"] == "done"
+    assert Path(info["scene"]).is_absolute()
+
+
+def test_repeated_nan_stops_with_checkpoint_intact(tiny_scene, tmp_path, monkeypatch):
+    cfg = tiny(iters=40, extra=["train.ckpt_every=10", "train.nan_patience=3"])
+    real = trainer_mod.L.rgb_l1
+    calls = {"n": 0}
+
+    def flaky(pred, gt):
+        calls["n"] += 1
+        return real(pred, gt) * (float("nan") if calls["n"] > 12 else 1.0)
+
+    monkeypatch.setattr(trainer_mod.L, "rgb_l1", flaky)
+    with pytest.raises(TrainingError, match="consecutive steps gave NaN"):
+        fit(tiny_scene, tmp_path / "run", cfg, show_progress=False)
+    ck = load_checkpoint(checkpoint_path(tmp_path / "run"))
+    assert ck["step"] == 10 and all(torch.isfinite(v).all() for v in ck["fields"].values() if v.is_floating_point())
+    skipped = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert sum(1 for r in skipped if r.get("skipped")) == 3
+
+
+def test_single_nan_step_is_skipped(tiny_scene, tmp_path, monkeypatch):
+    cfg = tiny(iters=8)
+    real = trainer_mod.L.rgb_l1
+    calls = {"n": 0}
+
+    def once(pred, gt):
+        calls["n"] += 1
+        return real(pred, gt) * (float("inf") if calls["n"] == 3 else 1.0)
+
+    monkeypatch.setattr(trainer_mod.L, "rgb_l1", once)
+    res = fit(tiny_scene, tmp_path / "run", cfg, show_progress=False)
+    assert res.status == "done" and res.step == 8
+
+
+def test_ctrl_c_saves_checkpoint(tiny_scene, tmp_path, monkeypatch):
+    cfg = tiny(iters=30)
+    orig = trainer_mod.Trainer.step
+
+    def step_then_interrupt(self):
+        rec = orig(self)
+        if self.step_i == 7:
+            import os
+            import signal
+
+            os.kill(os.getpid(), signal.SIGINT)  # the handler only sets a flag; the step finishes
+        return rec
+
+    monkeypatch.setattr(trainer_mod.Trainer, "step", step_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        fit(tiny_scene, tmp_path / "run", cfg, show_progress=False)
+    assert load_checkpoint(checkpoint_path(tmp_path / "run"))["step"] == 7
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "interrupted"
+
+
+def test_config_errors():
+    with pytest.raises(ConfigError, match="unknown preset"):
+        resolve_config("nope", "cpu")
+    with pytest.raises(ConfigError, match="unknown config key 'loss.nope'"):
+        resolve_config("neudonatello", "cpu", None, ["loss.nope=1"])
+    with pytest.raises(ConfigError, match="not a valid"):
+        resolve_config("neudonatello", "cpu", None, ["train.rays=abc"])
+    with pytest.raises(ConfigError, match="uncertainty"):
+        resolve_config("baseline", "cpu", None, ["model.scale_conditioning=position+direction+uncertainty"])
+    cfg = resolve_config("neudonatello", "cpu", 10, ["loss.nll=0.02", "proposal.samples=32,16", "train.num_step_max=0.05"])
+    assert cfg.loss.nll == 0.02 and cfg.proposal.samples == (32, 16) and cfg.train.iters == 10
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "neudon_cli.app", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd)
+
+
+def test_cli_bad_input_one_line_exit_2(tiny_scene, tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "scene.json").write_text("{not json")
+    for args, needle in [
+        (["fit", bad, "-o", tmp_path / "r0"], "scene.json: not valid JSON"),
+        (["fit", tiny_scene, "--preset", "nope", "-o", tmp_path / "r1"], "unknown preset"),
+        (["fit", tiny_scene, "--set", "loss.nope=1", "-o", tmp_path / "r2"], "unknown config key"),
+    ]:
+        p = _cli(*args)
+        assert p.returncode == 2, p.stderr
+        lines = [x for x in p.stderr.strip().splitlines() if x.strip()]
+        assert len(lines) == 1 and needle in lines[0] and "Traceback" not in p.stderr, p.stderr
+
+
+def test_cli_fit_and_resume_other_config(tiny_scene, tmp_path):
+    run = tmp_path / "run"
+    sets = sum((["--set", s] for s in TINY), [])
+    p = _cli("fit", tiny_scene, "-o", run, "--profile", "cpu", "--iters", 6, "--stop-at", 3, *sets)
+    assert p.returncode == 0, p.stderr
+    p = _cli("fit", tiny_scene, "-o", run, "--profile", "cpu", "--iters", 6, "--resume", *sets, "--set", "loss.nll=0.5")
+    assert p.returncode == 2
+    lines = [x for x in p.stderr.strip().splitlines() if x.strip()]
+    assert len(lines) == 1 and "another config" in lines[0] and "loss.nll" in lines[0], p.stderr
+    p = _cli("fit", tiny_scene, "-o", run, "--resume")
+    assert p.returncode == 0, p.stderr
+    assert json.loads((run / "run.json").read_text())["step"] == 6
+    p = _cli("fit", tiny_scene, "-o", run, "--profile", "cpu", *sets)
+    assert p.returncode == 2 and "already has a checkpoint" in p.stderr
+
+
+def test_fit_rejects_a_missing_scene(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        fit(tmp_path / "nothing", tmp_path / "run", tiny(iters=2), show_progress=False)

@@ -1,0 +1,53 @@
+"""Losses against their formulas: adaptive weights, beta-NLL, eikonal, smoothness, bias correction."""
+
+from __future__ import annotations
+
+import torch
+
+from neudon_core.train import losses as L
+
+
+def test_adaptive_weights_range_and_monotone():
+    var = torch.logspace(-6, -1, 200)[torch.randperm(200)]
+    w = L.adaptive_weights(var, mu=0.8, eta=1.0, k=10.0, tau=0.5)
+    assert torch.all(w >= 0.8) and torch.all(w <= 1.8)
+    order = torch.argsort(var)
+    assert torch.all(w[order][1:] >= w[order][:-1])
+    # min-max normalised over the batch: the extremes sit at the sigmoid's ends
+    lo, hi = w[order][0], w[order][-1]
+    assert torch.allclose(lo, torch.tensor(0.8 + 1.0 / (1 + torch.exp(torch.tensor(5.0)))), atol=1e-4)
+    assert torch.allclose(hi, torch.tensor(0.8 + 1.0 / (1 + torch.exp(torch.tensor(-5.0)))), atol=1e-4)
+    # detached: no gradient to the uncertainty through the weights
+    v = var.clone().requires_grad_(True)
+    assert not L.adaptive_weights(v, 0.8, 1.0, 10.0, 0.5).requires_grad
+
+
+def test_beta_nll_formula_and_stop_gradient():
+    pred = torch.tensor([[0.2, 0.4, 0.6]])
+    gt = torch.tensor([[0.3, 0.4, 0.5]])
+    var = torch.tensor([0.01], requires_grad=True)
+    loss = L.beta_nll(pred, gt, var, gamma=0.5, eps=1e-3)
+    beta = 0.1
+    err = (0.1 + 0.0 + 0.1) / 3
+    want = beta**0.5 * (err / (beta + 1e-3) + torch.log(torch.tensor(beta + 1e-3)))
+    assert torch.allclose(loss, want, atol=1e-5)
+    loss.backward()
+    # d/dbeta of the NLL term only (the weighting factor is a stop-gradient)
+    dnll_dbeta = beta**0.5 * (-err / (beta + 1e-3) ** 2 + 1 / (beta + 1e-3))
+    assert torch.allclose(var.grad, torch.tensor([dnll_dbeta / (2 * beta)]), rtol=1e-3)
+
+
+def test_eikonal_smoothness_bias():
+    g = torch.nn.functional.normalize(torch.randn(10, 3), dim=-1)
+    assert float(L.eikonal(g)) < 1e-10
+    assert abs(float(L.eikonal(2 * g)) - 1.0) < 1e-5
+    assert float(L.smoothness(g, g)) < 1e-10
+    assert abs(float(L.smoothness(g, -g)) - 4.0) < 1e-4
+    w = torch.full((10,), 2.0)
+    assert abs(float(L.eikonal(2 * g, w)) - 2.0) < 1e-5
+    assert abs(float(L.bias_correction(torch.tensor([-1.0, 0.5, 1.5]))) - 2.0 / 3) < 1e-6
+
+
+def test_psnr():
+    a = torch.zeros(4, 3)
+    assert abs(L.psnr(a + 0.1, a) - 20.0) < 1e-4
