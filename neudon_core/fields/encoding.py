@@ -75,6 +75,7 @@ class HashGridConfig:
             raise ConfigError(f"hash grid: bound must be > 0 (got {self.bound})")
 
 
+_INDEX_CHUNK = 4096  # points per chunk of the fast path's integer index maths
 _CORNERS = torch.tensor([[(c >> k) & 1 for k in range(3)] for c in range(8)], dtype=torch.long)  # (8, 3)
 
 
@@ -138,18 +139,11 @@ class HashGrid(nn.Module):
         pos = u[None] * resf  # (La, N, 3)
         p0 = torch.minimum(pos.detach().floor().long(), (res - 1)[:, None, None])
         frac = pos - p0.to(x.dtype)
-        c = torch.stack([p0, p0 + 1], dim=-1)  # (La, N, 3, 2) integer corner coordinates per axis
-        stride = (res + 1)[:, None, None]
-        hashed = self._hashed[:La][:, None, None]
-        mask = 2**cfg.log2_table - 1
-        tx = c[:, :, 0]
-        ty = torch.where(hashed, c[:, :, 1] * PRIMES[1], c[:, :, 1] * stride)
-        tz = torch.where(hashed, c[:, :, 2] * PRIMES[2], c[:, :, 2] * stride * stride)
-        tz, ty, tx = tz[..., :, None, None], ty[..., None, :, None], tx[..., None, None, :]
-        idx_dense = tx + ty + tz
-        idx_hash = (tx ^ ty ^ tz) & mask
-        idx = torch.where(hashed[..., None, None], idx_hash, idx_dense).reshape(La, -1, 8)
-        idx = idx + self._offsets[:La][:, None, None]
+        with torch.no_grad():
+            idx = torch.empty((La, x.shape[0], 8), dtype=torch.long, device=x.device)
+            chunk = _INDEX_CHUNK if x.device.type == "cpu" else max(1, x.shape[0])  # CPU: temporaries stay in cache
+            for start in range(0, x.shape[0], chunk):
+                idx[:, start : start + chunk] = self._fast_index(p0[:, start : start + chunk])
         fac = torch.stack([1.0 - frac, frac], dim=-1)  # (La, N, 3, 2)
         fx, fy, fz = fac[:, :, 0, None, None, :], fac[:, :, 1, None, :, None], fac[:, :, 2, :, None, None]
         w = (fz * fy * fx).reshape(La, -1, 8)
@@ -165,6 +159,23 @@ class HashGrid(nn.Module):
         wy = (fz * dy[:, :, None, :, None] * fx).reshape(La, -1, 8)
         wz = (dz[:, :, :, None, None] * fy * fx).reshape(La, -1, 8)
         return idx, torch.stack([w, wx, wy, wz], dim=-1)
+
+    def _fast_index(self, p0: Tensor) -> Tensor:
+        """(La, n, 3) lower cell corners -> (La, n, 8) global table rows."""
+        La = p0.shape[0]
+        res = self._res[:La]
+        c = torch.stack([p0, p0 + 1], dim=-1)  # (La, n, 3, 2) integer corner coordinates per axis
+        stride = (res + 1)[:, None, None]
+        hashed = self._hashed[:La][:, None, None]
+        mask = 2**self.cfg.log2_table - 1
+        tx = c[:, :, 0]
+        ty = torch.where(hashed, c[:, :, 1] * PRIMES[1], c[:, :, 1] * stride)
+        tz = torch.where(hashed, c[:, :, 2] * PRIMES[2], c[:, :, 2] * stride * stride)
+        tz, ty, tx = tz[..., :, None, None], ty[..., None, :, None], tx[..., None, None, :]
+        idx_dense = tx + ty + tz
+        idx_hash = (tx ^ ty ^ tz) & mask
+        idx = torch.where(hashed[..., None, None], idx_hash, idx_dense).reshape(La, -1, 8)
+        return idx + self._offsets[:La][:, None, None]
 
     # -- reference path: the plain version ---------------------------------------------------------------
     def _corners_and_weights(self, x: Tensor, with_dw: bool):

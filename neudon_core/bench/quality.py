@@ -1,0 +1,272 @@
+"""`neudon bench quality`: the ablation ladder and the seed baselines on the built-in scenes, plus the N_mc sweep.
+
+Every entry (scene, preset, N_mc) is fit -> mesh -> eval with the same shared code as `neudon demo`
+(`demo.pipeline.fit_mesh_eval`). Each finished entry is cached as OUT/results/KEY.json together with the
+settings that produced it, so a crash or Ctrl-C loses at most the entry in flight (whose fit resumes from
+its checkpoint); changing a setting re-runs only the entries it affects.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .. import runs
+from ..atomic import write_json
+from ..errors import ConfigError, NeudonError
+from ..progress import console
+
+LADDER = ("baseline", "n", "na", "neudonatello")
+SEED_BASELINES = ("volsdf", "neus", "neuralangelo")
+DEFAULT_PRESETS = LADDER + SEED_BASELINES
+DEFAULT_NMC = (3, 5, 10, 20)
+SCENE_KINDS = ("object", "room")
+MD_SECTION = "bench-quality"
+
+
+@dataclass
+class QualityBenchConfig:
+    scenes: tuple[str, ...] = SCENE_KINDS
+    presets: tuple[str, ...] = DEFAULT_PRESETS
+    nmc: tuple[int, ...] = DEFAULT_NMC  # swept on `neudonatello`; empty: no sweep
+    iters: int | None = None  # None: the profile's default
+    profile: str = "cpu"
+    res: int = 512
+    views: int | None = None
+    size: int | None = None
+    seed: int = 0
+    out: Path = Path("bench-quality")
+    device: str | None = None
+    overrides: list[str] = field(default_factory=list)
+
+    def validate(self) -> None:
+        from ..train.config import PRESETS
+
+        for s in self.scenes:
+            if s not in SCENE_KINDS:
+                raise ConfigError(f"--scenes: unknown scene {s!r} (expected {', '.join(SCENE_KINDS)})")
+        for p in self.presets:
+            if p not in PRESETS:
+                raise ConfigError(f"--presets: unknown preset {p!r} (expected one of {', '.join(PRESETS)})")
+        for k in self.nmc:
+            if k < 2:
+                raise ConfigError(f"--nmc: every N_mc must be at least 2, got {k}")
+        if not self.scenes or (not self.presets and not self.nmc):
+            raise ConfigError("nothing to run: give at least one scene and one preset or N_mc value")
+        if self.res < 16:
+            raise ConfigError(f"--res must be at least 16, got {self.res}")
+
+
+@dataclass(frozen=True)
+class Entry:
+    key: str
+    scene: str
+    preset: str
+    n_mc: int | None  # None: the preset's own value
+    group: str  # "ladder" | "baseline" | "nmc"
+
+
+def plan(cfg: QualityBenchConfig) -> list[Entry]:
+    """All entries, each once (the sweep's N_mc equal to the default is the `neudonatello` entry itself)."""
+    from ..train.config import resolve_config
+
+    default_nmc = resolve_config("neudonatello", cfg.profile).render.n_mc
+    out: dict[str, Entry] = {}
+    for s in cfg.scenes:
+        for p in cfg.presets:
+            group = "ladder" if p in LADDER else "baseline" if p in SEED_BASELINES else "other"
+            out.setdefault(f"{s}-{p}", Entry(f"{s}-{p}", s, p, None, group))
+        for k in cfg.nmc:
+            key = f"{s}-neudonatello" if k == default_nmc else f"{s}-neudonatello-nmc{k}"
+            out.setdefault(key, Entry(key, s, "neudonatello", None if k == default_nmc else k, "nmc" if k != default_nmc else "ladder"))
+    return list(out.values())
+
+
+def entry_config(cfg: QualityBenchConfig, e: Entry):
+    from ..train.config import resolve_config
+
+    ov = list(cfg.overrides) + ([f"render.n_mc={e.n_mc}"] if e.n_mc is not None else [])
+    return resolve_config(e.preset, cfg.profile, cfg.iters, ov)
+
+
+def _signature(cfg: QualityBenchConfig, tcfg) -> dict[str, Any]:
+    return {"train_config": tcfg.to_dict(), "res": cfg.res, "views": cfg.views, "size": cfg.size, "seed": cfg.seed}
+
+
+def _scene_dir(cfg: QualityBenchConfig, kind: str) -> Path:
+    from ..scene.model import SCENE_FILE
+    from ..scene.synthetic import generate_scene
+
+    d = Path(cfg.out) / "scenes" / kind
+    marker = d / "bench-scene.json"
+    want = {"kind": kind, "views": cfg.views, "size": cfg.size, "seed": cfg.seed}
+    if (d / SCENE_FILE).is_file() and marker.is_file() and json.loads(marker.read_text()) == want:
+        return d
+    console.print(f"generating the synthetic {kind} scene in {d}")
+    generate_scene(d, kind, n_views=cfg.views, width=cfg.size, height=cfg.size, seed=cfg.seed)
+    write_json(marker, want)
+    return d
+
+
+def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, Any]:
+    """One entry, from its cache when the settings match; otherwise fit (resuming) -> mesh -> eval."""
+    from ..demo.pipeline import fit_mesh_eval
+
+    out = Path(cfg.out)
+    tcfg = entry_config(cfg, e)
+    sig = _signature(cfg, tcfg)
+    cache = out / "results" / f"{e.key}.json"
+    if cache.is_file():
+        try:
+            doc = json.loads(cache.read_text())
+            if doc.get("signature") == sig:
+                doc["cached"] = True
+                return doc
+        except json.JSONDecodeError:
+            pass
+    run_dir = out / "runs" / e.key
+    if (run_dir / runs.CONFIG).is_file():
+        try:
+            same = json.loads((run_dir / runs.CONFIG).read_text()) == tcfg.to_dict()
+        except json.JSONDecodeError:
+            same = False
+        if not same or (run_dir / "bench-signature.json").is_file() and json.loads((run_dir / "bench-signature.json").read_text()) != sig:
+            shutil.rmtree(run_dir)  # a stale run of other settings: its checkpoint cannot be resumed
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json(run_dir / "bench-signature.json", sig)
+    r = fit_mesh_eval(scene_dir, run_dir, tcfg, res=cfg.res, device=cfg.device)
+    doc = {"key": e.key, "scene": e.scene, "preset": e.preset, "n_mc": tcfg.render.n_mc if tcfg.model.uncertainty else None,
+           "group": e.group, "metrics": r.metrics, "timings_s": r.timings, "fit": r.fit, "signature": sig}
+    write_json(cache, doc)
+    doc["cached"] = False
+    return doc
+
+
+def run_quality_bench(cfg: QualityBenchConfig, command: str = "neudon bench quality") -> dict[str, Any]:
+    """Run (or resume) every planned entry; -> the report dict (also written as OUT/quality.json)."""
+    from ..report.machine import machine_info
+
+    cfg.validate()
+    entries = plan(cfg)
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    results: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    scenes: dict[str, Path] = {}
+    for i, e in enumerate(entries):
+        console.rule(f"[bold][{i + 1}/{len(entries)}] {e.key}")
+        try:
+            if e.scene not in scenes:
+                scenes[e.scene] = _scene_dir(cfg, e.scene)
+            results.append(run_entry(cfg, e, scenes[e.scene]))
+        except KeyboardInterrupt:
+            raise
+        except NeudonError as err:
+            console.print(f"[red]{e.key} failed: {err}[/]")
+            results.append({"key": e.key, "scene": e.scene, "preset": e.preset, "group": e.group, "error": str(err)})
+        except Exception as err:  # one broken entry must not lose an hour of others
+            console.print(f"[red]{e.key} failed: {type(err).__name__}: {err}[/]")
+            results.append({"key": e.key, "scene": e.scene, "preset": e.preset, "group": e.group,
+                            "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()[-2000:]})
+    settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items() if k not in ("out",)}
+    settings["iters_effective"] = entry_config(cfg, entries[0]).train.iters
+    report = {"bench": "quality", "date": time.strftime("%Y-%m-%d"), "command": command, "machine": machine_info(cfg.device),
+              "settings": settings, "wall_s": time.perf_counter() - t0, "entries": results,
+              "comparison": ladder_comparison(results)}
+    write_json(Path(cfg.out) / "quality.json", report)
+    return report
+
+
+def ladder_comparison(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per scene: F1 / Chamfer of `neudonatello` minus `baseline` (positive F1 = the paper's direction)."""
+    by = {(r["scene"], r["preset"], r.get("n_mc")): r for r in results if "metrics" in r and r.get("group") != "nmc"}
+    out = []
+    for scene in sorted({r["scene"] for r in results}):
+        b = next((r for (s, p, _), r in by.items() if s == scene and p == "baseline"), None)
+        n = next((r for (s, p, _), r in by.items() if s == scene and p == "neudonatello"), None)
+        if b and n:
+            row = {"scene": scene}
+            for k in ("f1@0.01", "f1@0.005", "chamfer"):
+                bv, nv = b["metrics"].get(k), n["metrics"].get(k)
+                row[k] = {"baseline": bv, "neudonatello": nv, "delta": None if bv is None or nv is None else nv - bv}
+            out.append(row)
+    return out
+
+
+# ---- tables -------------------------------------------------------------------------------------------
+
+COLUMNS = (("accuracy", "Acc", 4), ("completeness", "Comp", 4), ("chamfer", "Chamfer", 4), ("precision@0.01", "P@0.01", 3),
+           ("recall@0.01", "R@0.01", 3), ("f1@0.01", "F1@0.01", 3), ("precision@0.005", "P@0.005", 3),
+           ("recall@0.005", "R@0.005", 3), ("f1@0.005", "F1@0.005", 3), ("ause", "AUSE", 3), ("psnr", "PSNR", 2))
+
+
+def table_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]], list[str], list[list[str]]]:
+    """(headers, rows) of the main table and of the N_mc sweep, as strings."""
+    from ..report.markdown import fmt
+
+    heads = ["scene", "preset", *[c[1] for c in COLUMNS], "fit s"]
+    main, sweep = [], []
+    for r in report["entries"]:
+        m = r.get("metrics")
+        if m is None:
+            row = [r["scene"], r["preset"], *["—"] * len(COLUMNS), f"failed: {r.get('error', '')[:60]}"]
+        else:
+            row = [r["scene"], r["preset"], *[fmt(m.get(k), d) for k, _, d in COLUMNS], f"{r['timings_s']['fit']:.0f}"]
+        if r.get("group") != "nmc":
+            main.append(row)
+        if r.get("preset") == "neudonatello" and (r.get("group") == "nmc" or r.get("n_mc") in report["settings"]["nmc"]):
+            nmc = r.get("n_mc") if r.get("n_mc") is not None else "?"
+            sweep.append([r["scene"], str(nmc), *row[2:]])
+    sweep.sort(key=lambda x: (x[0], int(x[1]) if x[1].isdigit() else 0))
+    return heads, main, ["scene", "N_mc", *heads[2:]], sweep
+
+
+def rich_tables(report: dict[str, Any]):
+    from rich.table import Table
+
+    heads, main, sheads, sweep = table_rows(report)
+    out = []
+    for title, h, rows in ((f"neudon bench quality ({report['settings']['profile']} profile, {report['settings']['iters_effective']} iters)", heads, main),
+                           ("N_mc sweep (neudonatello)", sheads, sweep)):
+        if not rows:
+            continue
+        t = Table(title=title)
+        for i, c in enumerate(h):
+            t.add_column(c, justify="left" if i < 2 else "right")
+        for r in rows:
+            t.add_row(*r)
+        out.append(t)
+    return out
+
+
+def markdown_section(report: dict[str, Any], label: str = "") -> str:
+    from ..report.machine import machine_line
+    from ..report.markdown import fmt, md_table
+
+    heads, main, sheads, sweep = table_rows(report)
+    s = report["settings"]
+    lines = [f"## Quality: ablation ladder and seed baselines (`neudon bench quality`){label}", "",
+             f"- Date: {report['date']}; machine: {machine_line(report['machine'])}.",
+             f"- Command: `{report['command']}`",
+             f"- Settings: `{s['profile']}` profile, {s['iters_effective']} iterations per entry, mesh res {s['res']}, "
+             f"scenes {', '.join(s['scenes'])}; distances in normalised units; wall time {report['wall_s'] / 60:.1f} min.",
+             "- Acc / Comp / Chamfer: mean distances (lower is better); P / R / F1 at the threshold (higher is better); "
+             "AUSE: area between the uncertainty and oracle sparsification curves (lower is better; — when the preset has no uncertainty).",
+             "", md_table(heads, main, 2)]
+    if sweep:
+        lines += ["", "N_mc sweep (`neudonatello`, Monte Carlo draws per sample point):", "", md_table(sheads, sweep, 2)]
+    comp = report.get("comparison") or []
+    if comp:
+        lines += ["", "`neudonatello` vs `baseline` (paper, ScanNet++: F1 0.591 -> 0.621):", ""]
+        rows = []
+        for c in comp:
+            f = c["f1@0.01"]
+            f5 = c["f1@0.005"]
+            rows.append([c["scene"], fmt(f["baseline"], 3), fmt(f["neudonatello"], 3), fmt(f["delta"], 3),
+                         fmt(f5["baseline"], 3), fmt(f5["neudonatello"], 3), fmt(f5["delta"], 3)])
+        lines.append(md_table(["scene", "F1@0.01 baseline", "F1@0.01 neudonatello", "Δ", "F1@0.005 baseline", "F1@0.005 neudonatello", "Δ"], rows, 1))
+    return "\n".join(lines) + "\n"
