@@ -25,3 +25,14 @@ def _few_threads(monkeypatch):
 
     torch.manual_seed(0)
     yield
+
+
+@pytest.fixture
+def one_thread():
+    """Two intra-op threads on a busy 2-core machine make small ops 10-50x slower (barrier waits)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

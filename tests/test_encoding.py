@@ -13,13 +13,7 @@ from neudon_core.fields.encoding import PRIMES, HashGrid, HashGridConfig, parame
 SMALL = HashGridConfig(n_levels=5, n_features=3, log2_table=11, base_res=4, finest_res=64, init_scale=0.5)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Two intra-op threads on a busy 2-core machine make small ops 10-50x slower (barrier waits)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def pair(cfg: HashGridConfig = SMALL, dtype=torch.float32):

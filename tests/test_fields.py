@@ -7,7 +7,7 @@ import torch
 
 from neudon_core.fields.color import ColorNet, LipschitzLinear
 from neudon_core.fields.geometry import GeometryNet
-from neudon_core.fields.grid_standin import GridSpec
+from neudon_core.fields.encoding import HashGridConfig as GridSpec
 from neudon_core.fields.scale import ScaleNet
 from neudon_core.fields.uncertainty import UncertaintyNet
 
@@ -20,7 +20,7 @@ def _shell_points(n=2000):
     return d * (0.2 + 0.7 * torch.rand(n, 1))
 
 
-@pytest.mark.parametrize("impl", ["standin", "reference"])
+@pytest.mark.parametrize("impl", ["reference", "fast"])
 @pytest.mark.parametrize("inside_out", [False, True])
 def test_geometric_init_gradients_agree_with_sphere(impl, inside_out):
     torch.manual_seed(0)
@@ -33,15 +33,32 @@ def test_geometric_init_gradients_agree_with_sphere(impl, inside_out):
     with torch.no_grad():
         f, _, _, g_an = geo.forward_with_grad(x)
         g_num, _ = geo.numerical_grad(x, torch.full((x.shape[0],), 1e-3))
+        g_tet, _ = geo.numerical_grad(x, torch.full((x.shape[0],), 1e-3), taps=4)
     # the init is an approximate sphere: sign, shape and normals follow it
     assert (f - exact_f).abs().mean() < 0.1
     assert (torch.sign(f) == torch.sign(exact_f)).float()[exact_f.abs() > 0.15].mean() > 0.99
     assert torch.nn.functional.cosine_similarity(g_an, exact_g).mean() > 0.98
     assert torch.nn.functional.cosine_similarity(g_num, exact_g).mean() > 0.98
     assert (g_an - g_num).abs().max() < 5e-3
+    assert (g_an - g_tet).abs().max() < 5e-3
 
 
-@pytest.mark.parametrize("impl", ["standin", "reference"])
+def test_tetrahedron_stencil_is_exact_for_linear_functions():
+    class Linear(GeometryNet):
+        def sdf(self, x):
+            return x @ torch.tensor([0.3, -1.2, 2.0]) + 0.7
+
+    geo = Linear(SPEC, hidden=8, z_dim=4)
+    x = _shell_points(100)
+    step = 0.05 * torch.rand(100) + 1e-3
+    for taps in (4, 6):
+        g, _ = geo.numerical_grad(x, step, taps=taps)
+        assert torch.allclose(g, torch.tensor([0.3, -1.2, 2.0]).expand(100, 3), atol=1e-4)
+    with pytest.raises(ValueError):
+        geo.numerical_grad(x, step, taps=5)
+
+
+@pytest.mark.parametrize("impl", ["reference", "fast"])
 def test_analytic_gradient_equals_autograd_after_training_noise(impl):
     torch.manual_seed(0)
     geo = GeometryNet(SPEC, hidden=32, z_dim=8, grid_impl=impl)

@@ -11,13 +11,7 @@ from neudon_core.fields.encoding import HashGrid, HashGridConfig, parameter_grou
 from neudon_core.optim import LazyAdamW
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Two intra-op threads on a busy 2-core machine make small ops 10-50x slower (barrier waits)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def sparse_grad(rows: list[int], values: torch.Tensor, n: int) -> torch.Tensor:

@@ -141,4 +141,6 @@ def test_fox_sfm_recovers_cameras(tmp_path):
     gt_c = {f["file_path"].split("/")[-1]: np.array(f["transform_matrix"])[:3, 3] for f in gt["frames"]}
     names = [f.file.split("/")[-1] for f in scene.frames]
     med, spread = camera_alignment_error(scene.camera_centers(), np.stack([gt_c[n] for n in names]))
+    print(f"\nfox SfM: {rep.registered}/{rep.images_total} registered, median camera-centre error "
+          f"{100 * med / spread:.3f}% of the camera spread")
     assert med < 0.01 * spread, (med, spread)

@@ -39,56 +39,27 @@ FIELDS = ("neural", "sphere", "torus", "box", "run")
 
 
 class HashGridSDF(nn.Module):
-    """Multiresolution hash grid (dense where the level fits the table) + small MLP; f = |x| - r0 + mlp."""
-
-    PRIMES = (1, 2654435761, 805459861)
+    """neudon's hash grid (dense-gradient path) + small MLP; f = |x| - r0 + mlp: a realistic per-point cost."""
 
     def __init__(self, levels: int = 8, log2_table: int = 15, features: int = 2, base: int = 16, finest: int = 512, width: int = 64):
         super().__init__()
-        self.levels, self.T, self.F = levels, 2**log2_table, features
-        g = math.exp(math.log(finest / base) / max(levels - 1, 1))
-        self.res = [int(math.floor(base * g**i)) for i in range(levels)]
-        self.table = nn.Parameter(torch.empty(levels, self.T, features).uniform_(-1e-4, 1e-4))
+        from ..fields.encoding import HashGrid, HashGridConfig
+
+        self.grid = HashGrid(HashGridConfig(n_levels=levels, n_features=features, log2_table=log2_table, base_res=base,
+                                            finest_res=finest), impl="reference")
         self.mlp = nn.Sequential(nn.Linear(levels * features + 3, width), nn.Softplus(beta=100), nn.Linear(width, width), nn.Softplus(beta=100))
         self.out = nn.Linear(width, 1)
         self.var_head = nn.Linear(width, 1)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
         self.r0 = 0.5
-        self.register_buffer("offsets", torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]))
 
     @property
     def device(self) -> torch.device:
-        return self.table.device
+        return self.grid.table.device
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
-        # per axis: the two grid coordinates and their weights; the 8 corners come from broadcasting, and
-        # since the table size is a power of two the hash's "mod T" distributes over the xor
-        u = ((x + 1.0) * 0.5).clamp(0.0, 1.0)
-        n = len(x)
-        mask = self.T - 1
-        feats = []
-        for lvl, r in enumerate(self.res):
-            p = u * r
-            p0 = p.floor().clamp(max=r - 1)
-            w = p - p0
-            c = p0.long()
-            wt = (
-                torch.stack([1 - w[:, 0], w[:, 0]], 1)[:, :, None, None]
-                * torch.stack([1 - w[:, 1], w[:, 1]], 1)[:, None, :, None]
-                * torch.stack([1 - w[:, 2], w[:, 2]], 1)[:, None, None, :]
-            ).reshape(n, 8)
-            cx, cy, cz = (torch.stack([c[:, i], c[:, i] + 1], 1) for i in range(3))
-            if (r + 1) ** 3 <= self.T:
-                idx = (cx[:, :, None, None] * (r + 1) + cy[:, None, :, None]) * (r + 1) + cz[:, None, None, :]
-            else:
-                hx = (cx * self.PRIMES[0]) & mask
-                hy = (cy * self.PRIMES[1]) & mask
-                hz = (cz * self.PRIMES[2]) & mask
-                idx = hx[:, :, None, None] ^ hy[:, None, :, None] ^ hz[:, None, None, :]
-            e = self.table[lvl][idx.reshape(-1)].view(n, 8, self.F)
-            feats.append(torch.bmm(wt[:, None, :], e).squeeze(1))
-        return torch.cat(feats, dim=-1)
+        return self.grid(x)
 
     def hidden(self, x: torch.Tensor) -> torch.Tensor:
         return self.mlp(torch.cat([self.encode(x), x], dim=-1))
@@ -143,7 +114,7 @@ def fit_standin(mesh_path: Path, seconds: float = 90.0, batch: int = 2**12, prog
     pts, d = spot_sdf_samples(mesh_path)
     X, Y = torch.from_numpy(pts), torch.from_numpy(d)
     net = HashGridSDF()
-    opt = torch.optim.Adam([{"params": [net.table], "lr": 1e-2}, {"params": list(net.mlp.parameters()) + list(net.out.parameters()), "lr": 2e-3}])
+    opt = torch.optim.Adam([{"params": [net.grid.table], "lr": 1e-2}, {"params": list(net.mlp.parameters()) + list(net.out.parameters()), "lr": 2e-3}])
     t0, step, loss_v = time.perf_counter(), 0, float("nan")
     prog = make_progress() if progress else None
     task = prog.add_task("fit stand-in SDF", total=int(seconds), status="") if prog else None

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from .color import dir_enc_dim, frequency_encoding
-from .grid_standin import GridSpec
+from .encoding import HashGridConfig as GridSpec
 from .grids import make_grid
 
 

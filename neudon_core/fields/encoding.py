@@ -46,8 +46,8 @@ class HashGridConfig:
 
     @classmethod
     def cpu(cls) -> "HashGridConfig":
-        """Small grid for the cpu profile (the prototype of METHOD.md trained well with 10 levels x 2^16)."""
-        return cls(n_levels=10, n_features=4, log2_table=16, base_res=16, finest_res=1024)
+        """The geometry grid of the cpu training profile (train.config._apply_cpu)."""
+        return cls(n_levels=8, n_features=4, log2_table=16, base_res=16, finest_res=256)
 
     @classmethod
     def proposal(cls, finest: int) -> "HashGridConfig":

@@ -8,7 +8,7 @@ from torch import nn
 from .background import BackgroundField
 from .color import ColorNet
 from .geometry import GeometryNet
-from .grid_standin import GridSpec
+from .encoding import HashGridConfig as GridSpec
 from .proposal import ProposalField
 from .scale import ScaleNet
 from .uncertainty import UncertaintyNet

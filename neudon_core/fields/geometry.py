@@ -11,7 +11,7 @@ import math
 import torch
 from torch import nn
 
-from .grid_standin import GridSpec
+from .encoding import HashGridConfig as GridSpec
 from .grids import make_grid
 
 SOFTPLUS_BETA = 100.0
@@ -70,13 +70,24 @@ class GeometryNet(nn.Module):
         grad = v[:, :3] + torch.einsum("ne,nek->nk", v[:, 3:], jac.to(v.dtype))
         return f, z, feats, grad
 
-    def numerical_grad(self, x: torch.Tensor, step: torch.Tensor, with_laplacian: bool = False):
-        """Central differences with a per-point step (N,) (NeuRodin's stochastic step); 6 SDF evaluations.
+    def numerical_grad(self, x: torch.Tensor, step: torch.Tensor, with_laplacian: bool = False, taps: int = 6):
+        """Finite-difference gradient with a per-point step (N,) (NeuRodin's stochastic step).
 
-        Returns grad (N, 3) and, when asked, the Laplacian estimate (N,) that Neuralangelo's curvature
-        loss uses (needs f(x) from the caller, so the Laplacian is returned as the sum of f(x +- h e_k)).
+        taps=6: central differences on the axes (the paper); taps=4: the tetrahedron stencil
+        g = sum_i k_i f(x + h k_i) / (4 h), k_i in {(1,-1,-1), (-1,-1,1), (-1,1,-1), (1,1,1)}, exact for linear f
+        with 4 instead of 6 SDF evaluations (the cpu profile: the grid lookups dominate the step).
+        With `with_laplacian` (6 taps only) also returns sum_k f(x +- h e_k), for the Laplacian
+        (sum - 6 f(x)) / h^2 of Neuralangelo's curvature loss.
         """
         n = x.shape[0]
+        if taps == 4:
+            if with_laplacian:
+                raise ValueError("the Laplacian needs the 6-tap stencil")
+            k = torch.tensor(_TETRA, device=x.device, dtype=x.dtype)  # (4, 3)
+            f4 = self.sdf((x[:, None, :] + k[None] * step[:, None, None]).reshape(-1, 3)).reshape(n, 4)
+            return (f4 @ k) / (4 * step[:, None]), None
+        if taps != 6:
+            raise ValueError(f"numerical gradient taps must be 4 or 6, got {taps}")
         eye = torch.eye(3, device=x.device, dtype=x.dtype)
         offs = torch.cat([eye, -eye], 0)[None] * step[:, None, None]  # (N, 6, 3)
         f6 = self.sdf((x[:, None, :] + offs).reshape(-1, 3)).reshape(n, 6)
@@ -84,3 +95,6 @@ class GeometryNet(nn.Module):
         if with_laplacian:
             return grad, f6.sum(1)
         return grad, None
+
+
+_TETRA = ((1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0), (1.0, 1.0, 1.0))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .grid_standin import GridSpec
+from .encoding import HashGridConfig as GridSpec
 from .grids import make_grid
 
 

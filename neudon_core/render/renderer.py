@@ -32,6 +32,7 @@ class RenderState:
     fprime_min: float = 0.1
     n_mc: int = 10
     s_learned: bool = False
+    num_taps: int = 6  # numerical gradient stencil: 6 (central, paper) or 4 (tetrahedron)
 
 
 def _point_grads(geo, x: torch.Tensor, st: RenderState):
@@ -47,7 +48,7 @@ def _point_grads(geo, x: torch.Tensor, st: RenderState):
             step = (torch.rand_like(f) * st.num_step_max).clamp_min(st.num_step_min)
         else:
             step = torch.full_like(f, st.num_step_min)
-        grad, fsum = geo.numerical_grad(x, step, with_laplacian=st.laplacian)
+        grad, fsum = geo.numerical_grad(x, step, with_laplacian=st.laplacian, taps=6 if st.laplacian else st.num_taps)
         if st.laplacian:
             lap = (fsum - 6 * f) / step**2
     return f, z, feats, grad, lap

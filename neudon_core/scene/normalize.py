@@ -65,36 +65,34 @@ def _inv(r: float) -> float:
     return 1.0 / r
 
 
-def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
-    """Centre: focus of the optical axes. Radius: robust extent of the sparse points nearer than the cameras."""
+def _orbit_normalization(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig,
+                         nearer_than: str, percentile: float) -> Normalization:
+    """Centre: focus of the optical axes. Radius: a percentile of the distances of the sparse points that lie
+    nearer to it than the cameras (`nearer_than`: "nearest" or "median" camera distance); the frustum
+    radius when there are too few such points."""
     o, d = optical_axes(cameras)
     center = rays_focus(o, d)
     cam_dist = np.linalg.norm(o - center, axis=1)
+    limit = cam_dist.min() if nearer_than == "nearest" else np.median(cam_dist)
     radius = None
     if points is not None and len(points):
         dist = np.linalg.norm(np.asarray(points, dtype=np.float64) - center, axis=1)
-        near = dist[dist < cam_dist.min()]
+        near = dist[dist < limit]
         if near.size >= cfg.min_points:
-            radius = float(np.percentile(near, cfg.object_percentile))
+            radius = float(np.percentile(near, percentile))
     if radius is None or radius <= 0:
         radius = frustum_radius(cameras, center)
     return Normalization(center=center, scale=_inv(radius * cfg.margin))
+
+
+def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
+    """The object the cameras orbit (points nearer than the nearest camera) into the unit sphere."""
+    return _orbit_normalization(cameras, points, cfg, "nearest", cfg.object_percentile)
 
 
 def normalize_outdoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
     """Foreground (what the cameras orbit) in the unit sphere; the rest is left to the background model."""
-    o, d = optical_axes(cameras)
-    center = rays_focus(o, d)
-    cam_dist = np.linalg.norm(o - center, axis=1)
-    radius = None
-    if points is not None and len(points):
-        dist = np.linalg.norm(np.asarray(points, dtype=np.float64) - center, axis=1)
-        near = dist[dist < np.median(cam_dist)]
-        if near.size >= cfg.min_points:
-            radius = float(np.percentile(near, cfg.outdoor_percentile))
-    if radius is None or radius <= 0:
-        radius = frustum_radius(cameras, center)
-    return Normalization(center=center, scale=_inv(radius * cfg.margin))
+    return _orbit_normalization(cameras, points, cfg, "median", cfg.outdoor_percentile)
 
 
 def normalize_indoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:

@@ -1,18 +1,21 @@
 """Training configuration: dataclasses, the two profiles and the presets (METHOD.md, one value each).
 
 `paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller, so the demo object
-trains in minutes on 2 cores. Deviations of `cpu` from `paper` (sizes and schedules only):
-- grid 8 levels x 4 features, table 2^16, finest 512 (paper: 16 x 8, 2^19, 2048): the cost is per
-  (point, level, corner), so fewer, wider levels; dense table gradient (the sparse path sorts, slow on CPU);
+trains in about ten minutes on 2 cores. Deviations of `cpu` from `paper` (sizes, schedules, two weights):
+- grid 8 levels x 4 features, table 2^16, finest 256 (paper: 16 x 8, 2^19, 2048): the cost is per
+  (point, level, corner); finer levels than the images' pixel footprint only added surface noise (measured);
 - MLPs 64 wide, colour 2 hidden layers (paper 256 / 4): CPU matmuls dominate otherwise;
 - proposal samples (64, 32) then 32 final (paper (256, 96) then 48);
 - N_mc kept at 10 (it is cheap: colours are not re-run per draw);
-- the global scale schedule anneals faster (0.1 -> 0.003 over the first 40% of the run) and all
-  learning rates decay exponentially to 5% (paper: steps x0.1 at 53%/80%): measured, a slowly annealed
-  VolSDF scale and a flat learning rate stall at CPU budgets;
-- numerical-gradient step U(0, 0.02) (paper U(0, 0.1)): at ~2k iterations there is no time to shrink a
-  0.1-smooth surface back to detail;
-- 3000 iterations (paper 300k); stage switch at half the run in both.
+- learning rate 1e-2 decaying exponentially to 5% (paper: 1e-3, steps x0.1 at 53%/80%): at 1.4k iterations
+  lr 1e-3 never learned the textured parts (held-out PSNR 25 dB);
+- the global scale schedule 0.1 -> 0.01 over the first 40% of the run (paper: -> 1e-3 over half): a
+  scale below the final sample spacing left a lumpy surface (mean |SDF| on GT 1.02% -> 0.88% of the
+  radius, PSNR 25.8 -> 28.6 dB at 1.2k iterations);
+- eikonal weight 0.1 (paper 0.01): the short run has no time to let a weak eikonal term act;
+- numerical gradients with the 4-tap tetrahedron stencil and step U(0, 0.02) (paper: 6 taps, U(0, 0.1)):
+  4 instead of 6 extra SDF evaluations per sample in stage 1;
+- 1400 iterations (paper 300k); stage switch at half the run in both.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ class GridConfig:
     base_res: int = 32
     finest_res: int = 2048
     init_scale: float = 1e-4
-    impl: str = "auto"  # "auto" (shared encoding when present), "standin", "reference", "fast"
+    impl: str = "fast"  # "fast" (sparse table gradient + lazy AdamW rows) or "reference" (dense, for tests)
 
 
 @dataclass
@@ -145,6 +148,7 @@ class TrainConfig:
     num_step_max: float = 0.1
     num_step_min: float = 1.0 / (4 * 2048)
     num_step_mode: str = "stochastic"  # stochastic (NeuRodin) | voxel (Neuralangelo: finest active level)
+    num_taps: int = 6  # numerical-gradient stencil: 6 central differences (paper) or 4 (tetrahedron)
     seed: int = 0
     ckpt_every: int = 1000
     preview_every: int = 2000
@@ -183,8 +187,8 @@ class Config:
 
 def _apply_cpu(cfg: Config) -> None:
     g = cfg.grid
-    g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res = 8, 4, 16, 16, 512
-    g.impl = "reference"  # dense table gradient: on CPU a small table beats the sparse path (measured 2x)
+    g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res = 8, 4, 16, 16, 256
+    g.impl = "fast"  # measured on 2 cores: 0.78 vs 1.15 s/it (stage 1) for the dense-gradient reference
     m = cfg.model
     m.geo_hidden = m.z_dim = m.unc_hidden = m.color_hidden = 64
     m.color_layers = 2
@@ -193,12 +197,13 @@ def _apply_cpu(cfg: Config) -> None:
     p = cfg.proposal
     p.samples, p.finest, p.n_final, p.log2_table = (64, 32), (64, 128), 32, 14
     s = cfg.schedule
-    s.decay, s.exp_final, s.warmup_frac = "exp", 0.05, 0.02
-    s.s_start, s.s_end, s.s_anneal_frac = 0.1, 3e-3, 0.4
+    s.lr, s.decay, s.exp_final, s.warmup_frac = 1e-2, "exp", 0.05, 0.02
+    s.s_start, s.s_end, s.s_anneal_frac = 0.1, 1e-2, 0.4
     t = cfg.train
-    t.iters, t.num_step_max, t.num_step_min = 3000, 0.02, 1.0 / (4 * 512)
-    t.ckpt_every, t.preview_every, t.log_every = 500, 1000, 25
+    t.iters, t.num_step_max, t.num_step_min, t.num_taps = 1400, 0.02, 1.0 / (4 * 256), 4
+    t.ckpt_every, t.preview_every, t.log_every = 500, 700, 25
     t.chunk = 2048
+    cfg.loss.eikonal = 0.1
     cfg.loss.smooth_points = 1024
     cfg.loss.bias_ramp_frac = 0.1
 
@@ -292,6 +297,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("render.n_mc must be at least 2 (the sample variance needs two draws)")
     if cfg.train.rays <= 0 or cfg.train.iters <= 0:
         raise ConfigError("train.rays and train.iters must be positive")
+    if cfg.train.num_taps not in (4, 6):
+        raise ConfigError("train.num_taps must be 4 (tetrahedron) or 6 (central differences)")
     if len(cfg.proposal.samples) != len(cfg.proposal.finest):
         raise ConfigError("proposal.samples and proposal.finest need one entry per proposal level")
 

@@ -91,7 +91,8 @@ class Trainer:
             s_sched=S.s_sched(cfg, step), mc=training and set_["nll"] > 0, training=training,
             num_step_max=cfg.train.num_step_max, num_step_min=cfg.train.num_step_min, num_step_fixed=fixed,
             laplacian=training and cfg.loss.curvature > 0 and set_["grad_mode"] == "numerical",
-            fprime_min=cfg.render.fprime_min, n_mc=cfg.render.n_mc, s_learned=cfg.schedule.s_learned)
+            fprime_min=cfg.render.fprime_min, n_mc=cfg.render.n_mc, s_learned=cfg.schedule.s_learned,
+            num_taps=cfg.train.num_taps)
 
     def set_lrs(self, step: int) -> dict[str, float]:
         lrs = {"fg": S.fg_lr(self.cfg, step), "bg": S.bg_lr(self.cfg, step), "prop": S.proposal_lr(self.cfg, step)}

@@ -1,0 +1,30 @@
+"""Issue 5's quality bar on the built-in synthetic object, cpu profile (slow: ~10+ minutes on 2 cores).
+
+Run with `python3 -m pytest -q -m slow tests/test_fit_quality.py`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from neudon_core.evaluate.sdf_on_gt import sdf_on_gt
+from neudon_core.scene.synthetic import generate_scene
+from neudon_core.train import fit, resolve_config
+
+
+@pytest.mark.slow
+def test_cpu_profile_fits_the_synthetic_object(tmp_path):
+    t0 = time.perf_counter()
+    scene = tmp_path / "scene"
+    generate_scene(scene, "object", progress=False)
+    cfg = resolve_config("neudonatello", "cpu")
+    r = fit(scene, tmp_path / "run", cfg, device="cpu", show_progress=False)
+    q = sdf_on_gt(tmp_path / "run", n_points=10_000, seed=0, device="cpu")
+    wall = time.perf_counter() - t0
+    print(f"\nfit quality: {r.step} its, {r.s_per_it:.3f} s/it, wall {wall:.0f} s, held-out PSNR {r.psnr_test:.2f} dB, "
+          f"mean |SDF| on GT {q.mean_abs:.5f} = {q.mean_abs_pct_radius:.3f}% of radius {q.bounding_radius:.3f}")
+    assert r.status == "done"
+    assert q.mean_abs_pct_radius < 0.5
+    assert r.psnr_test is not None and r.psnr_test >= 30.0
