@@ -45,11 +45,17 @@ def plot_prf(m: "GeometryMetrics", path: str | Path, title: str = "") -> Path:
         ax.annotate(f"F1 {a.f1:.3f}", (a.threshold, a.f1), textcoords="offset points", xytext=(4, -12), fontsize=8)
     ax.set_xlim(0, float(c.thresholds[-1]))
     ax.set_ylim(0, 1.02)
-    ax.set_xlabel("distance threshold")
-    ax.set_ylabel("share of points")
+    return _finish(plt, fig, ax, path, "distance threshold", "share of points", "lower right",
+                   title or f"acc {m.acc:.4g}  comp {m.comp:.4g}  chamfer {m.chamfer:.4g}")
+
+
+def _finish(plt, fig, ax, path: str | Path, xlabel: str, ylabel: str, legend_loc: str, title: str) -> Path:
+    """Labels, grid, legend, title; then an atomic PNG write and the figure closed."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    ax.set_title(title or f"acc {m.acc:.4g}  comp {m.comp:.4g}  chamfer {m.chamfer:.4g}", fontsize=10)
+    ax.legend(loc=legend_loc)
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     out = write_with(path, lambda p: fig.savefig(p, format="png"))
     plt.close(fig)
@@ -66,12 +72,6 @@ def plot_sparsification(r: "SparsificationResult", path: str | Path, title: str 
     ax.fill_between(r.fractions, r.oracle, r.uncertainty, color="tab:red", alpha=0.12)
     ax.set_xlim(0, 1)
     ax.set_ylim(bottom=0)
-    ax.set_xlabel("fraction of vertices removed (most uncertain first)")
-    ax.set_ylabel("MAE of kept vertices / MAE of all")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right")
-    ax.set_title(title or f"AUSE {r.ause:.3f} (random {r.ause_random:.3f})   MAE {r.mae:.4g}", fontsize=10)
-    fig.tight_layout()
-    out = write_with(path, lambda p: fig.savefig(p, format="png"))
-    plt.close(fig)
-    return out
+    return _finish(plt, fig, ax, path, "fraction of vertices removed (most uncertain first)",
+                   "MAE of kept vertices / MAE of all", "upper right",
+                   title or f"AUSE {r.ause:.3f} (random {r.ause_random:.3f})   MAE {r.mae:.4g}")
