@@ -7,11 +7,11 @@ import torch
 
 from neudon_core.fields.color import ColorNet, LipschitzLinear
 from neudon_core.fields.geometry import GeometryNet
-from neudon_core.fields.encoding import HashGridConfig as GridSpec
+from neudon_core.fields.encoding import HashGridConfig
 from neudon_core.fields.scale import ScaleNet
 from neudon_core.fields.uncertainty import UncertaintyNet
 
-SPEC = GridSpec(4, 2, 12, 8, 64, 1.0, 1e-4)
+SPEC = HashGridConfig(4, 2, 12, 8, 64, 1.0, 1e-4)
 
 
 def _shell_points(n=2000):

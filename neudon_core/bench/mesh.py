@@ -14,7 +14,6 @@ are realistic before trained runs exist.
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys

@@ -6,7 +6,7 @@ surface (normalised frame) is the field's own geometric error and needs no mesh 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +23,6 @@ class SdfOnGt:
     p90_abs: float
     bounding_radius: float  # max |x| of the GT vertices, normalised frame
     mean_abs_pct_radius: float
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def sdf_on_gt(run_dir: str | Path, n_points: int = 10_000, seed: int = 0, device: str | None = None) -> SdfOnGt:

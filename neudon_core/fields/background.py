@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from .color import dir_enc_dim, frequency_encoding
-from .encoding import HashGridConfig as GridSpec
+from .encoding import HashGridConfig
 from .grids import make_grid
 
 
@@ -20,7 +20,7 @@ def inverted_sphere(x: torch.Tensor) -> torch.Tensor:
 
 
 class BackgroundField(nn.Module):
-    def __init__(self, grid: GridSpec, hidden: int = 64, dir_freq: int = 4, grid_impl: str = "auto"):
+    def __init__(self, grid: HashGridConfig, hidden: int = 64, dir_freq: int = 4, grid_impl: str = "auto"):
         super().__init__()
         self.grid = make_grid(grid, grid_impl)
         self.dir_freq = dir_freq

@@ -11,14 +11,14 @@ import math
 import torch
 from torch import nn
 
-from .encoding import HashGridConfig as GridSpec
+from .encoding import HashGridConfig
 from .grids import make_grid
 
 SOFTPLUS_BETA = 100.0
 
 
 class GeometryNet(nn.Module):
-    def __init__(self, grid: GridSpec, hidden: int = 256, z_dim: int = 256, sphere_radius: float = 0.5,
+    def __init__(self, grid: HashGridConfig, hidden: int = 256, z_dim: int = 256, sphere_radius: float = 0.5,
                  inside_out: bool = False, grid_impl: str = "auto"):
         super().__init__()
         self.grid = make_grid(grid, grid_impl)

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from .encoding import HashGrid, HashGridConfig
 
-IMPLS = ("auto", "fast", "reference")
-
 
 def make_grid(spec: HashGridConfig, impl: str = "auto") -> HashGrid:
     """`impl`: "fast" (sparse table gradient, for big tables), "reference" (dense gradient) or "auto" (= fast)."""

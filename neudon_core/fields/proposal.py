@@ -5,12 +5,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .encoding import HashGridConfig as GridSpec
+from .encoding import HashGridConfig
 from .grids import make_grid
 
 
 class ProposalField(nn.Module):
-    def __init__(self, grid: GridSpec, hidden: int = 16, grid_impl: str = "auto"):
+    def __init__(self, grid: HashGridConfig, hidden: int = 16, grid_impl: str = "auto"):
         super().__init__()
         self.grid = make_grid(grid, grid_impl)
         self.mlp = nn.Sequential(nn.Linear(self.grid.out_dim, hidden), nn.ReLU(), nn.Linear(hidden, 1))
