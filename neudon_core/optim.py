@@ -4,11 +4,12 @@ Semantics, per parameter:
 - Dense gradient: standard decoupled AdamW (Loshchilov & Hutter), bit-for-bit the update of
   `torch.optim.AdamW` (single-tensor path) with the same hyper-parameters.
 - Sparse gradient (`torch.sparse_coo_tensor`, e.g. from `HashGrid(impl="fast")`): only the rows present in
-  the gradient are updated. For those rows the update is exactly AdamW's (weight decay, moments, bias
-  correction). Rows absent from the gradient are left alone: their weights are NOT decayed and their
-  moments are NOT decayed (the instant-ngp / tiny-cuda-nn and `torch.optim.SparseAdam` convention). Bias
-  correction uses the parameter's step count (one per `step()` in which it had a gradient), not a per-row
-  count, again as tiny-cuda-nn and SparseAdam do. A row present with an all-zero gradient counts as touched.
+  the gradient are updated. For those rows the update is AdamW's (weight decay, moments, bias correction;
+  on CPU a fused kernel, `fields.hashgrid_cpu`, does it in one pass, equal to torch's float32 ops to an
+  ulp). Rows absent from the gradient are left alone: their weights are NOT decayed and their moments are
+  NOT decayed (the instant-ngp / tiny-cuda-nn and `torch.optim.SparseAdam` convention). Bias correction
+  uses the parameter's step count (one per `step()` in which it had a gradient), not a per-row count,
+  again as tiny-cuda-nn and SparseAdam do. A row present with an all-zero gradient counts as touched.
 Why: a paper-size table has 67M entries and a batch touches a few percent of them; the dense update costs
 more than the rest of the step (METHOD.md, issue 2).
 
@@ -24,6 +25,7 @@ from typing import Iterable
 import torch
 from torch import Tensor
 
+from neudon_core.fields import hashgrid_cpu
 from neudon_core.fields.hashgrid_sparse import sum_rows
 
 
@@ -95,6 +97,8 @@ class LazyAdamW(torch.optim.Optimizer):
         flat_p = p.view(p.shape[0], -1)
         g = g.reshape(g.shape[0], -1)
         F = flat_p.shape[1]
+        if "moments" in state and hashgrid_cpu.adamw_rows(flat_p, state["moments"], rows, g, hyper, bc):
+            return  # CPU: one fused pass over the touched rows of parameter and moments
         if "moments" not in state:  # state from a dense-gradient step: keep its layout
             m, v = state["exp_avg"].view_as(flat_p), state["exp_avg_sq"].view_as(flat_p)
         for start in range(0, rows.numel(), _CHUNK):

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from neudon_core.errors import ConfigError
+from neudon_core.fields import hashgrid_cpu
 from neudon_core.fields.encoding import PRIMES, HashGrid, HashGridConfig, parameter_groups
 
 SMALL = HashGridConfig(n_levels=5, n_features=3, log2_table=11, base_res=4, finest_res=64, init_scale=0.5)
@@ -228,3 +229,67 @@ def test_bench_cli_rejects_unknown_size_with_exit_2(monkeypatch, capsys):
         cli.main()
     assert e.value.code == 2
     assert "unknown size" in capsys.readouterr().err
+
+
+needs_kernels = pytest.mark.skipif(not hashgrid_cpu.AVAILABLE, reason="numba CPU kernels unavailable")
+
+
+@needs_kernels
+@pytest.mark.parametrize("points", ["random", "rays"])
+@pytest.mark.parametrize("active", [SMALL.n_levels, 3])
+def test_cpu_kernels_match_the_torch_path_and_the_reference(points, active):
+    fast, ref = pair()
+    for m in (fast, ref):
+        m.level_mask(active)
+    x = random_points(3000) if points == "random" else ray_points(64, 48)
+    w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(4))
+    out = {}
+    for name, m, kernels in (("kernel", fast, True), ("torch", fast, False), ("ref", ref, False)):
+        m.use_kernels = kernels
+        m.table.grad = None
+        y = m(x)
+        (y @ w).sin().sum().backward()
+        out[name] = (y.detach(), m.table.grad)
+    rows = out["kernel"][1]._indices()[0]
+    assert bool((rows[1:] > rows[:-1]).all())  # distinct and ascending: a coalesced gradient
+    for name in ("torch", "ref"):
+        assert rel(out["kernel"][0], out[name][0]) < 1e-6, name
+        assert rel(out["kernel"][1], out[name][1]) < 1e-5, name
+    # the accumulator is cleared behind itself: a second identical backward gives the same gradient
+    fast.use_kernels, fast.table.grad = True, None
+    (fast(x) @ w).sin().sum().backward()
+    assert rel(fast.table.grad, out["kernel"][1]) < 1e-7
+
+
+@needs_kernels
+def test_kernels_run_only_where_no_input_gradient_is_needed(monkeypatch):
+    fast, _ = pair()
+    calls = []
+    real = hashgrid_cpu.KernelEncode.apply
+    monkeypatch.setattr(hashgrid_cpu.KernelEncode, "apply", lambda *a: calls.append(1) or real(*a))
+    x = random_points(50)
+    fast(x)
+    assert len(calls) == 1
+    fast(x.clone().requires_grad_())  # d/dx wanted: the differentiable torch path
+    fast.forward_with_jacobian(x)
+    with torch.no_grad():
+        fast(x.clone().requires_grad_())  # no graph at all: kernels again
+    assert len(calls) == 2
+
+
+@needs_kernels
+def test_cpu_jacobian_kernel_matches_the_torch_path():
+    fast, ref = pair()
+    x = torch.cat([ray_points(32, 48), random_points(500)])  # includes clamped points outside the box
+    w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(5))
+    out = {}
+    for name, m, kernels in (("kernel", fast, True), ("torch", fast, False), ("ref", ref, False)):
+        m.use_kernels = kernels
+        m.table.grad = None
+        y, jac = m.forward_with_jacobian(x)
+        loss = (y @ w).sin().sum() + ((jac * w[None, :, None]).sum(1).norm(dim=1) - 1).square().sum()
+        loss.backward()
+        out[name] = (y.detach(), jac.detach(), m.table.grad)
+    for name in ("torch", "ref"):
+        for k in range(3):
+            assert rel(out["kernel"][k], out[name][k]) < 1e-5, (name, k)

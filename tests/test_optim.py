@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from neudon_core.fields.encoding import HashGrid, HashGridConfig, parameter_groups
+from neudon_core.fields import hashgrid_cpu
 from neudon_core.optim import LazyAdamW
 
 
@@ -50,7 +51,7 @@ def test_sparse_rows_follow_adamw_and_untouched_rows_stay_put():
         g[touched] = v
         dense.grad = g
         o_lazy.step(), o_dense.step()
-    assert torch.allclose(lazy[touched], dense[touched], rtol=0, atol=1e-7)
+    assert torch.allclose(lazy[touched], dense[touched], rtol=1e-6, atol=1e-7)  # float32 rounding (fused CPU path)
     assert torch.equal(lazy[untouched].detach(), start[untouched])  # no weight decay on untouched rows
     assert not torch.equal(dense[untouched].detach(), start[untouched])  # dense AdamW decays them
     assert o_lazy.state[lazy]["moments"][untouched].abs().max() == 0  # moments of untouched rows: not decayed, still 0
@@ -160,3 +161,22 @@ def test_dense_then_sparse_gradients_on_one_parameter():
     q.grad = v.clone()
     op.step(), oq.step()
     assert torch.allclose(p, q, atol=1e-7)
+
+
+@pytest.mark.skipif(not hashgrid_cpu.AVAILABLE, reason="numba CPU kernels unavailable")
+def test_fused_cpu_row_update_equals_the_torch_row_update(monkeypatch):
+    torch.manual_seed(0)
+    n = 50
+    a = torch.nn.Parameter(torch.randn(n, 8))
+    b = torch.nn.Parameter(a.detach().clone())
+    oa, ob = LazyAdamW([a], lr=1e-2, weight_decay=0.05), LazyAdamW([b], lr=1e-2, weight_decay=0.05)
+    for it in range(8):
+        rows = sorted(torch.randperm(n)[:20].tolist())
+        v = torch.randn(len(rows), 8)
+        a.grad, b.grad = sparse_grad(rows, v, n).coalesce(), sparse_grad(rows, v, n).coalesce()
+        oa.step()  # fused kernel
+        monkeypatch.setattr(hashgrid_cpu, "AVAILABLE", False)
+        ob.step()  # torch index_select / index_copy path
+        monkeypatch.setattr(hashgrid_cpu, "AVAILABLE", True)
+    assert torch.allclose(a, b, rtol=0, atol=1e-6)
+    assert torch.allclose(oa.state[a]["moments"], ob.state[b]["moments"], rtol=1e-5, atol=1e-9)

@@ -26,7 +26,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         sizes: str = typer.Option(",".join(SIZES), help=f"Comma-separated grid sizes: {', '.join(SIZES)}."),
         points: int = typer.Option(512 * 48, help="Points per batch (ray samples); also measured at each --scales."),
         scales: str = typer.Option("1,4", help="Multiples of --points to measure."),
-        repeats: int = typer.Option(3, help="Timed steps per case (median reported), after one warm-up step."),
+        repeats: int = typer.Option(5, help="Timed steps per case (median reported), after two warm-up steps."),
         device: str = typer.Option("auto", help="auto, cpu or cuda."),
         threads: int = typer.Option(0, help="Torch threads per worker (0: torch default)."),
         json_out: Path = typer.Option(Path("bench-encoding.json"), "--json", help="Where to write the JSON results."),
@@ -50,9 +50,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         table = Table(title=f"hash grid: forward + backward + optimiser step ({result['cases'][0]['device']})")
         for col in ("size", "points", "impl", "forward s", "backward s", "step s", "total s", "peak MB", "speed-up"):
             table.add_column(col, justify="left" if col in ("size", "impl") else "right")
-        ratio = {(r["size"], r["points"]): r["speedup_total"] for r in result["ratios"]}
+        ratio = {(r["size"], r["points"], "fast"): r["speedup_total"] for r in result["ratios"]}
+        ratio.update({(r["size"], r["points"], "fast-torch"): r["speedup_total_fast_torch"] for r in result["ratios"]})
         for c in result["cases"]:
-            speed = f"{ratio[(c['size'], c['points'])]:.1f}x" if c["impl"] == "fast" else ""
+            x = ratio.get((c["size"], c["points"], c["impl"]))
+            speed = f"{x:.1f}x" if x is not None else ""
             table.add_row(
                 c["size"], str(c["points"]), c["impl"], f"{c['forward_s']:.3f}", f"{c['backward_s']:.3f}",
                 f"{c['step_s']:.3f}", f"{c['total_s']:.3f}", f"{c['peak_mb']:.0f}", speed,

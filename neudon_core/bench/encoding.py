@@ -31,8 +31,8 @@ class EncodingBenchConfig:
     sizes: tuple[str, ...] = SIZES
     points: int = 512 * SAMPLES_PER_RAY  # 512 rays x 48 samples
     scales: tuple[int, ...] = (1, 4)  # measure points * each scale
-    repeats: int = 3
-    warmup: int = 1
+    repeats: int = 5
+    warmup: int = 2
     device: str = "auto"
     threads: int = 0  # torch intra-op threads in the workers; 0 = torch's default
 
@@ -91,11 +91,17 @@ def run_case(size: str, impl: str, n_points: int, repeats: int, warmup: int, dev
     from neudon_core.fields.encoding import HashGrid
     from neudon_core.optim import LazyAdamW
 
+    from neudon_core.fields import hashgrid_cpu
+
     device = pick_device(device_name)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     torch.manual_seed(0)
-    grid = HashGrid(grid_config(size), impl).to(device)
-    if impl == "fast":
+    grid = HashGrid(grid_config(size), "reference" if impl == "reference" else "fast").to(device)
+    if impl == "fast-torch":  # the sparse path in plain torch ops: no fused CPU kernels (this worker only)
+        grid.use_kernels = False
+        hashgrid_cpu.AVAILABLE = False
+    kernels = impl == "fast" and device.type == "cpu" and hashgrid_cpu.AVAILABLE
+    if impl != "reference":
         opt = LazyAdamW([grid.table], lr=1e-3, betas=(0.9, 0.99), eps=1e-15, weight_decay=0.01)
     else:
         opt = torch.optim.AdamW([grid.table], lr=1e-3, betas=(0.9, 0.99), eps=1e-15, weight_decay=0.01)
@@ -136,7 +142,7 @@ def run_case(size: str, impl: str, n_points: int, repeats: int, warmup: int, dev
         step_s=med["step"],
         total_s=sum(med.values()),
         peak_mb=peak_mb,
-        raw=dict(times=times, table_rows=grid.table.shape[0], params=grid.table.numel()),
+        raw=dict(times=times, table_rows=grid.table.shape[0], params=grid.table.numel(), cpu_kernels=kernels),
     )
 
 
@@ -149,11 +155,20 @@ def _run_worker(case: dict, threads: int) -> CaseResult:
     return CaseResult(**json.loads(proc.stdout.strip().splitlines()[-1]))
 
 
+def impls(cfg: EncodingBenchConfig) -> tuple[str, ...]:
+    """fast (fused CPU kernels where they apply), the reference, and on CPU the plain-torch sparse path too."""
+    from neudon_core.device import pick_device
+    from neudon_core.fields import hashgrid_cpu
+
+    on_cpu = pick_device(cfg.device).type == "cpu"
+    return ("fast", "fast-torch", "reference") if on_cpu and hashgrid_cpu.AVAILABLE else ("fast", "reference")
+
+
 def cases(cfg: EncodingBenchConfig) -> list[dict]:
     out = []
     for size in cfg.sizes:
         for scale in cfg.scales:
-            for impl in ("fast", "reference"):
+            for impl in impls(cfg):
                 out.append(
                     dict(size=size, impl=impl, points=cfg.points * scale, repeats=cfg.repeats, warmup=cfg.warmup,
                          device=cfg.device)
@@ -176,8 +191,10 @@ def run_bench(cfg: EncodingBenchConfig, on_case=None) -> dict:
             n = cfg.points * scale
             f = next(r for r in results if (r.size, r.points, r.impl) == (size, n, "fast"))
             ref = next(r for r in results if (r.size, r.points, r.impl) == (size, n, "reference"))
+            ft = next((r for r in results if (r.size, r.points, r.impl) == (size, n, "fast-torch")), None)
             ratios.append(
                 dict(
+                    speedup_total_fast_torch=None if ft is None else ref.total_s / ft.total_s,
                     size=size,
                     points=n,
                     speedup_total=ref.total_s / f.total_s,

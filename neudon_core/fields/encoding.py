@@ -3,8 +3,11 @@
 Why two implementations: a paper-size table (16 x 2^19 x 8 = 67M parameters) written the obvious way makes
 every step zero, fill and Adam-update a dense 268 MB gradient although one batch touches a few percent of the
 rows. The "fast" path gives the table a *sparse* (row-restricted, coalesced) gradient, which
-`neudon_core.optim.LazyAdamW` turns into an update of those rows only. The "reference" path is the plain
-dense-parameter PyTorch version; it is kept so tests can check the fast path against it.
+`neudon_core.optim.LazyAdamW` turns into an update of those rows only. On a CPU the fast path runs fused
+numba kernels (`hashgrid_cpu`) wherever the input needs no gradient (ray samples, numerical-gradient taps,
+`forward_with_jacobian` of detached points: everything training does), and differentiable torch ops
+(`hashgrid_sparse`) where it does. The "reference" path is the plain dense-parameter PyTorch version; it
+is kept so tests can check the fast path against it.
 
 Layout shared by both paths (so their state dicts are interchangeable): one flat table `(rows, F)`; level `l`
 owns rows `offsets[l] : offsets[l] + sizes[l]`. A level whose `(res+1)^3` fits the table size is indexed
@@ -21,6 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from neudon_core.errors import ConfigError
+from neudon_core.fields import hashgrid_cpu
 from neudon_core.fields.hashgrid_sparse import interpolate
 
 PRIMES = (1, 2654435761, 805459861)
@@ -115,6 +119,13 @@ class HashGrid(nn.Module):
         self.register_buffer("_corners", _CORNERS.clone(), persistent=False)
         self.table = nn.Parameter(torch.empty(sum(sizes), cfg.n_features))
         nn.init.uniform_(self.table, -cfg.init_scale, cfg.init_scale)
+        self.use_kernels = True  # fast path on CPU: fused numba kernels where no input gradient is needed
+        self._meta = None
+
+    def _kernel_meta(self):
+        if self._meta is None:
+            self._meta = hashgrid_cpu.LevelMeta(self)
+        return self._meta
 
     @property
     def sparse(self) -> bool:
@@ -234,6 +245,8 @@ class HashGrid(nn.Module):
         if self.n_active == 0:
             return x.new_zeros((x.shape[0], self.out_dim))
         if self.impl == "fast":
+            if self.use_kernels and hashgrid_cpu.usable(x, self.table):
+                return hashgrid_cpu.KernelEncode.apply(x, self.table, self)
             idx, w = self._fast_weights(x, with_dw=False)
             feats = interpolate(self.table, w, idx)[:, :, 0]  # (La, N, F)
             return self._pad(feats.transpose(0, 1))
@@ -256,6 +269,8 @@ class HashGrid(nn.Module):
         if self.n_active == 0:
             return x.new_zeros((N, self.out_dim)), x.new_zeros((N, self.out_dim, 3))
         if self.impl == "fast":
+            if self.use_kernels and hashgrid_cpu.usable(x, self.table):
+                return hashgrid_cpu.KernelEncodeJac.apply(x, self.table, self)
             idx, w = self._fast_weights(x, with_dw=True)
             out = interpolate(self.table, w, idx).permute(1, 0, 3, 2)  # (N, La, F, 4)
             return self._pad(out[..., 0]), self._pad(out[..., 1:])

@@ -37,7 +37,7 @@ from .synthetic_render import MeshRenderer, ShaderSpec
 
 GT_MESH = "gt_mesh.ply"
 GENERATOR = "neudon-synthetic"
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 # world = normalised / scale + center (object: ~2.2 world units across; room: ~6.3 x 5 x 3.3 "metres")
 OBJECT_FRAME = Normalization(center=np.array([0.3, -0.2, 1.5]), scale=0.4)
@@ -62,6 +62,7 @@ DEFAULTS = {
 }
 _KIND_ALIASES = {"object": "object", "room": "room", "indoor": "room"}
 OBJECT_CAMERA_RADIUS = 2.7  # normalised units
+OBJECT_CAMERA_Z = (-0.9, 0.93)  # range of the viewing directions' z (unit sphere)
 
 
 def _canonical_kind(kind: str) -> str:
@@ -91,10 +92,15 @@ def _intrinsics(width: int, height: int, fov_deg: float) -> dict[str, float]:
 
 
 def object_cameras_normalized(n: int, width: int, height: int, fov_deg: float, seed: int) -> list[Camera]:
-    """Fibonacci spiral over the upper hemisphere (a little below the horizon too), small seeded jitter."""
+    """Fibonacci spiral over the sphere of directions (poles left out), small seeded jitter.
+
+    Why the whole sphere: the object floats (no ground), so every part of the GT surface, the pedestal's
+    underside included, is seen by some camera and the geometric metrics measure reconstruction, not
+    guesses about surface no view constrains (an upper-hemisphere rig left 17 % of the surface unseen).
+    """
     rng = np.random.default_rng(seed)
     i = np.arange(n)
-    z = -0.2 + (0.93 + 0.2) * (i + 0.5) / n
+    z = OBJECT_CAMERA_Z[0] + (OBJECT_CAMERA_Z[1] - OBJECT_CAMERA_Z[0]) * (i + 0.5) / n
     phi = i * np.pi * (3.0 - np.sqrt(5.0)) + rng.uniform(0, 2 * np.pi)
     dirs = np.stack([np.sqrt(1 - z**2) * np.cos(phi), np.sqrt(1 - z**2) * np.sin(phi), z], axis=1)
     radius = OBJECT_CAMERA_RADIUS * (1.0 + rng.uniform(-0.04, 0.04, n))

@@ -1,7 +1,7 @@
 """Training configuration: dataclasses, the two profiles and the presets (METHOD.md, one value each).
 
 `paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller, so the demo object
-trains in about ten minutes on 2 cores. Deviations of `cpu` from `paper` (sizes, schedules, two weights):
+trains in about eleven minutes on 2 cores. Deviations of `cpu` from `paper` (sizes, schedules, two weights):
 - grid 8 levels x 4 features, table 2^16, finest 256 (paper: 16 x 8, 2^19, 2048): the cost is per
   (point, level, corner); finer levels than the images' pixel footprint only added surface noise (measured);
 - MLPs 64 wide, colour 2 hidden layers (paper 256 / 4): CPU matmuls dominate otherwise;
@@ -9,13 +9,15 @@ trains in about ten minutes on 2 cores. Deviations of `cpu` from `paper` (sizes,
 - N_mc kept at 10 (it is cheap: colours are not re-run per draw);
 - learning rate 1e-2 decaying exponentially to 5% (paper: 1e-3, steps x0.1 at 53%/80%): at 1.4k iterations
   lr 1e-3 never learned the textured parts (held-out PSNR 25 dB);
-- the global scale schedule 0.1 -> 0.01 over the first 40% of the run (paper: -> 1e-3 over half): a
+- the global scale schedule 0.1 -> 0.008 over the first 40% of the run (paper: -> 1e-3 over half): a
   scale below the final sample spacing left a lumpy surface (mean |SDF| on GT 1.02% -> 0.88% of the
-  radius, PSNR 25.8 -> 28.6 dB at 1.2k iterations);
+  radius, PSNR 25.8 -> 28.6 dB at 1.2k iterations going from 0.003 to 0.01); at 3.5k iterations 0.008
+  beat 0.01 and 0.006 (0.436% / 32.2 dB vs 0.475% at 2.8k / 31.8 dB and 0.437% / 30.6 dB);
 - eikonal weight 0.1 (paper 0.01): the short run has no time to let a weak eikonal term act;
 - numerical gradients with the 4-tap tetrahedron stencil and step U(0, 0.02) (paper: 6 taps, U(0, 0.1)):
   4 instead of 6 extra SDF evaluations per sample in stage 1;
-- 1400 iterations (paper 300k); stage switch at half the run in both.
+- 3500 iterations (paper 300k; 0.19 s/it on 2 cores with the fused CPU grid kernels); stage switch at
+  half the run in both.
 """
 
 from __future__ import annotations
@@ -198,9 +200,9 @@ def _apply_cpu(cfg: Config) -> None:
     p.samples, p.finest, p.n_final, p.log2_table = (64, 32), (64, 128), 32, 14
     s = cfg.schedule
     s.lr, s.decay, s.exp_final, s.warmup_frac = 1e-2, "exp", 0.05, 0.02
-    s.s_start, s.s_end, s.s_anneal_frac = 0.1, 1e-2, 0.4
+    s.s_start, s.s_end, s.s_anneal_frac = 0.1, 8e-3, 0.4
     t = cfg.train
-    t.iters, t.num_step_max, t.num_step_min, t.num_taps = 1400, 0.02, 1.0 / (4 * 256), 4
+    t.iters, t.num_step_max, t.num_step_min, t.num_taps = 3500, 0.02, 1.0 / (4 * 256), 4
     t.ckpt_every, t.preview_every, t.log_every = 500, 700, 25
     t.chunk = 2048
     cfg.loss.eikonal = 0.1
