@@ -26,6 +26,8 @@ try:  # numba is a dependency; the torch path stays correct without it
     from numba import njit, prange
 
     AVAILABLE = os.environ.get("NEUDON_CPU_KERNELS", "1") != "0"
+    if "NUMBA_THREADING_LAYER" not in os.environ:  # OpenMP (torch ships it) before TBB: no version warning
+        numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
 
@@ -46,6 +48,15 @@ if AVAILABLE:
         if p0 > r - 1:
             p0 = r - 1
         return p0, pos - np.float32(p0)
+
+    @njit(cache=True, inline="always")
+    def _corner(c, fx, fy, fz):
+        """Offsets (0 / 1 per axis) of cell corner c = bx + 2 by + 4 bz and its per-axis linear factors."""
+        bx, by, bz = c & 1, (c >> 1) & 1, (c >> 2) & 1
+        wx = fx if bx else np.float32(1.0) - fx
+        wy = fy if by else np.float32(1.0) - fy
+        wz = fz if bz else np.float32(1.0) - fz
+        return bx, by, bz, wx, wy, wz
 
     @njit(cache=True, inline="always")
     def _corner_row(cx, cy, cz, r, hashed, mask, offset):
@@ -74,10 +85,7 @@ if AVAILABLE:
                     for f in range(F):
                         acc[f] = 0.0
                     for c in range(8):
-                        bx, by, bz = c & 1, (c >> 1) & 1, (c >> 2) & 1
-                        wx = fx if bx else np.float32(1.0) - fx
-                        wy = fy if by else np.float32(1.0) - fy
-                        wz = fz if bz else np.float32(1.0) - fz
+                        bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                         w = wz * wy * wx
                         row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
                         for f in range(F):
@@ -98,10 +106,7 @@ if AVAILABLE:
                 y0, fy = _axis(x[n, 1], bound, r)
                 z0, fz = _axis(x[n, 2], bound, r)
                 for c in range(8):
-                    bx, by, bz = c & 1, (c >> 1) & 1, (c >> 2) & 1
-                    wx = fx if bx else np.float32(1.0) - fx
-                    wy = fy if by else np.float32(1.0) - fy
-                    wz = fz if bz else np.float32(1.0) - fz
+                    bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                     w = wz * wy * wx
                     row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
                     flags[row] = 1
@@ -135,10 +140,7 @@ if AVAILABLE:
                     sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
                     acc[:, :] = 0.0
                     for c in range(8):
-                        bx, by, bz = c & 1, (c >> 1) & 1, (c >> 2) & 1
-                        wx = fx if bx else np.float32(1.0) - fx
-                        wy = fy if by else np.float32(1.0) - fy
-                        wz = fz if bz else np.float32(1.0) - fz
+                        bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                         w = wz * wy * wx
                         dwx = wz * wy * (sx if bx else -sx)
                         dwy = wz * (sy if by else -sy) * wx
@@ -170,10 +172,7 @@ if AVAILABLE:
                 z0, fz = _axis(x[n, 2], bound, r)
                 sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
                 for c in range(8):
-                    bx, by, bz = c & 1, (c >> 1) & 1, (c >> 2) & 1
-                    wx = fx if bx else np.float32(1.0) - fx
-                    wy = fy if by else np.float32(1.0) - fy
-                    wz = fz if bz else np.float32(1.0) - fz
+                    bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                     w = wz * wy * wx
                     dwx = wz * wy * (sx if bx else -sx)
                     dwy = wz * (sy if by else -sy) * wx
@@ -328,6 +327,19 @@ def adamw_rows(p: Tensor, moments: Tensor, rows: Tensor, g: Tensor, hyper, bc) -
     return True
 
 
+def _sparse_table_grad(ctx, grad: Tensor, grad_jac: Tensor | None) -> Tensor | None:
+    """The table's coalesced sparse gradient for a KernelEncode / KernelEncodeJac backward."""
+    from neudon_core.fields.hashgrid_sparse import sparse_rows
+
+    (x,) = ctx.saved_tensors
+    grid = ctx.grid
+    if not ctx.needs_input_grad[1] or grid.n_active == 0:
+        return None
+    table = grid.table
+    rows, vals = table_grad(grid._kernel_meta(), x, grad, grid.n_active, table.shape[0], table.shape[1], grad_jac)
+    return sparse_rows(rows, vals, table.shape[0])
+
+
 class KernelEncode(torch.autograd.Function):
     """Hash-grid features of points that need no input gradient; sparse, coalesced table gradient."""
 
@@ -339,15 +351,7 @@ class KernelEncode(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        from neudon_core.fields.hashgrid_sparse import sparse_rows
-
-        (x,) = ctx.saved_tensors
-        grid = ctx.grid
-        if not ctx.needs_input_grad[1] or grid.n_active == 0:
-            return None, None, None
-        table = grid.table
-        rows, vals = table_grad(grid._kernel_meta(), x, grad, grid.n_active, table.shape[0], table.shape[1])
-        return None, sparse_rows(rows, vals, table.shape[0]), None
+        return None, _sparse_table_grad(ctx, grad, None), None
 
 
 class KernelEncodeJac(torch.autograd.Function):
@@ -361,15 +365,7 @@ class KernelEncodeJac(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad: Tensor, grad_jac: Tensor):
-        from neudon_core.fields.hashgrid_sparse import sparse_rows
-
-        (x,) = ctx.saved_tensors
-        grid = ctx.grid
-        if not ctx.needs_input_grad[1] or grid.n_active == 0:
-            return None, None, None
-        table = grid.table
-        rows, vals = table_grad(grid._kernel_meta(), x, grad, grid.n_active, table.shape[0], table.shape[1], grad_jac)
-        return None, sparse_rows(rows, vals, table.shape[0]), None
+        return None, _sparse_table_grad(ctx, grad, grad_jac), None
 
 
 def threads() -> int:
