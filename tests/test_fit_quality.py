@@ -1,4 +1,4 @@
-"""Issue 5's quality bar on the built-in synthetic object, cpu profile (slow: ~10+ minutes on 2 cores).
+"""Issue 5's quality bar on the built-in synthetic object, cpu profile (slow: ~12 minutes on 2 cores).
 
 Run with `python3 -m pytest -q -m slow tests/test_fit_quality.py`.
 """
