@@ -65,37 +65,13 @@ if AVAILABLE:
         s = r + 1
         return cx + cy * s + cz * s * s + offset
 
-    @njit(cache=True, inline="always")
-    def _slope(xv, bound, r):
-        """d pos / d x along one axis: res / (2 bound) inside the box, 0 where the input was clamped."""
-        if xv >= -bound and xv <= bound:
-            return np.float32(r) * (np.float32(0.5) / bound)
-        return np.float32(0.0)
-
-    @njit(cache=True, inline="always")
-    def _point(x, n, bound, r, with_jac):
-        """Lower corner, fractions and (with_jac) slopes of point n on a level of resolution r."""
-        x0, fx = _axis(x[n, 0], bound, r)
-        y0, fy = _axis(x[n, 1], bound, r)
-        z0, fz = _axis(x[n, 2], bound, r)
-        sx = sy = sz = np.float32(0.0)
-        if with_jac:
-            sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
-        return x0, y0, z0, fx, fy, fz, sx, sy, sz
-
-    @njit(cache=True, inline="always")
-    def _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz):
-        """d (trilinear weight) / d x per axis, in the torch path's product order."""
-        return wz * wy * (sx if bx else -sx), wz * (sy if by else -sy) * wx, (sz if bz else -sz) * wy * wx
-
     @njit(cache=True, parallel=True)
-    def _forward(x, table, res, offsets, hashed, mask, bound, n_active, chunk, with_jac, out, jac):
-        """Features (and with_jac their spatial Jacobian into `jac`, (N, L*F, 3)) of every point."""
+    def _forward(x, table, res, offsets, hashed, mask, bound, n_active, chunk, out):
         N = x.shape[0]
         F = table.shape[1]
         n_chunks = (N + chunk - 1) // chunk
         for ch in prange(n_chunks):
-            acc = np.zeros((F, 4), dtype=np.float32)
+            acc = np.zeros(F, dtype=np.float32)
             lo = ch * chunk
             hi = min(N, lo + chunk)
             for lvl in range(n_active):  # level-major inside a chunk: one level's rows stay in cache
@@ -103,32 +79,22 @@ if AVAILABLE:
                 h = hashed[lvl]
                 off = offsets[lvl]
                 for n in range(lo, hi):
-                    x0, y0, z0, fx, fy, fz, sx, sy, sz = _point(x, n, bound, r, with_jac)
-                    acc[:, :] = 0.0
+                    x0, fx = _axis(x[n, 0], bound, r)
+                    y0, fy = _axis(x[n, 1], bound, r)
+                    z0, fz = _axis(x[n, 2], bound, r)
+                    for f in range(F):
+                        acc[f] = 0.0
                     for c in range(8):
                         bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                         w = wz * wy * wx
                         row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
-                        if with_jac:
-                            dwx, dwy, dwz = _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz)
-                            for f in range(F):
-                                t = table[row, f]
-                                acc[f, 0] += w * t
-                                acc[f, 1] += dwx * t
-                                acc[f, 2] += dwy * t
-                                acc[f, 3] += dwz * t
-                        else:
-                            for f in range(F):
-                                acc[f, 0] += w * table[row, f]
+                        for f in range(F):
+                            acc[f] += w * table[row, f]
                     for f in range(F):
-                        out[n, lvl * F + f] = acc[f, 0]
-                        if with_jac:
-                            for k in range(3):
-                                jac[n, lvl * F + f, k] = acc[f, k + 1]
+                        out[n, lvl * F + f] = acc[f]
 
     @njit(cache=True, parallel=True)
-    def _backward(x, grad, gjac, res, offsets, hashed, mask, bound, level_order, F, with_jac, gbuf, flags):
-        """Scatter-add the table gradient of output gradients `grad` (and with_jac `gjac`) into gbuf; mark rows."""
+    def _backward(x, grad, res, offsets, hashed, mask, bound, level_order, F, gbuf, flags):
         N = x.shape[0]
         for i in prange(level_order.shape[0]):  # levels own disjoint rows: no two threads write one row
             lvl = level_order[i]
@@ -136,21 +102,88 @@ if AVAILABLE:
             h = hashed[lvl]
             off = offsets[lvl]
             for n in range(N):
-                x0, y0, z0, fx, fy, fz, sx, sy, sz = _point(x, n, bound, r, with_jac)
+                x0, fx = _axis(x[n, 0], bound, r)
+                y0, fy = _axis(x[n, 1], bound, r)
+                z0, fz = _axis(x[n, 2], bound, r)
                 for c in range(8):
                     bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                     w = wz * wy * wx
                     row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
                     flags[row] = 1
-                    if with_jac:
-                        dwx, dwy, dwz = _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz)
+                    for f in range(F):
+                        gbuf[row, f] += w * grad[n, lvl * F + f]
+
+    # The Jacobian variants below are separate kernels on purpose: one kernel with a with_jac flag measured
+    # ~7 % slower training steps on the cpu profile (neudon bench step, 2 cores).
+    @njit(cache=True, inline="always")
+    def _slope(xv, bound, r):
+        """d pos / d x along one axis: res / (2 bound) inside the box, 0 where the input was clamped."""
+        if xv >= -bound and xv <= bound:
+            return np.float32(r) * (np.float32(0.5) / bound)
+        return np.float32(0.0)
+
+    @njit(cache=True, parallel=True)
+    def _forward_jac(x, table, res, offsets, hashed, mask, bound, n_active, chunk, out, jac):
+        N = x.shape[0]
+        F = table.shape[1]
+        n_chunks = (N + chunk - 1) // chunk
+        for ch in prange(n_chunks):
+            acc = np.zeros((F, 4), dtype=np.float32)
+            lo = ch * chunk
+            hi = min(N, lo + chunk)
+            for lvl in range(n_active):
+                r = res[lvl]
+                h = hashed[lvl]
+                off = offsets[lvl]
+                for n in range(lo, hi):
+                    x0, fx = _axis(x[n, 0], bound, r)
+                    y0, fy = _axis(x[n, 1], bound, r)
+                    z0, fz = _axis(x[n, 2], bound, r)
+                    sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
+                    acc[:, :] = 0.0
+                    for c in range(8):
+                        bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
+                        w = wz * wy * wx
+                        dwx = wz * wy * (sx if bx else -sx)
+                        dwy = wz * (sy if by else -sy) * wx
+                        dwz = (sz if bz else -sz) * wy * wx
+                        row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
                         for f in range(F):
-                            j = lvl * F + f
-                            gbuf[row, f] += (w * grad[n, j] + dwx * gjac[n, j, 0] + dwy * gjac[n, j, 1]
-                                             + dwz * gjac[n, j, 2])
-                    else:
-                        for f in range(F):
-                            gbuf[row, f] += w * grad[n, lvl * F + f]
+                            t = table[row, f]
+                            acc[f, 0] += w * t
+                            acc[f, 1] += dwx * t
+                            acc[f, 2] += dwy * t
+                            acc[f, 3] += dwz * t
+                    for f in range(F):
+                        out[n, lvl * F + f] = acc[f, 0]
+                        jac[n, lvl * F + f, 0] = acc[f, 1]
+                        jac[n, lvl * F + f, 1] = acc[f, 2]
+                        jac[n, lvl * F + f, 2] = acc[f, 3]
+
+    @njit(cache=True, parallel=True)
+    def _backward_jac(x, grad, gjac, res, offsets, hashed, mask, bound, level_order, F, gbuf, flags):
+        N = x.shape[0]
+        for i in prange(level_order.shape[0]):
+            lvl = level_order[i]
+            r = res[lvl]
+            h = hashed[lvl]
+            off = offsets[lvl]
+            for n in range(N):
+                x0, fx = _axis(x[n, 0], bound, r)
+                y0, fy = _axis(x[n, 1], bound, r)
+                z0, fz = _axis(x[n, 2], bound, r)
+                sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
+                for c in range(8):
+                    bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
+                    w = wz * wy * wx
+                    dwx = wz * wy * (sx if bx else -sx)
+                    dwy = wz * (sy if by else -sy) * wx
+                    dwz = (sz if bz else -sz) * wy * wx
+                    row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
+                    flags[row] = 1
+                    for f in range(F):
+                        j = lvl * F + f
+                        gbuf[row, f] += w * grad[n, j] + dwx * gjac[n, j, 0] + dwy * gjac[n, j, 1] + dwz * gjac[n, j, 2]
 
     @njit(cache=True, parallel=True)
     def _count(flags, starts, ends, counts):
@@ -191,9 +224,6 @@ if AVAILABLE:
                 p[r, f] = pv - step_size * (m / denom)
                 mom[r, f] = m
                 mom[r, F + f] = v
-
-
-_NO_JAC = np.zeros((0, 0, 3), dtype=np.float32)  # the kernels' Jacobian argument when there is none
 
 
 def usable(x: Tensor, table: Tensor) -> bool:
@@ -244,7 +274,7 @@ def forward(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: i
     xc = x.detach().contiguous()
     out = torch.zeros((x.shape[0], out_dim), dtype=torch.float32)
     _forward(xc.numpy(), table.detach().numpy(), meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound,
-             n_active, 2048, False, out.numpy(), _NO_JAC)
+             n_active, 2048, out.numpy())
     return out
 
 
@@ -252,8 +282,8 @@ def forward_jac(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_di
     xc = x.detach().contiguous()
     out = torch.zeros((x.shape[0], out_dim), dtype=torch.float32)
     jac = torch.zeros((x.shape[0], out_dim, 3), dtype=torch.float32)
-    _forward(xc.numpy(), table.detach().numpy(), meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound,
-             n_active, 1024, True, out.numpy(), jac.numpy())
+    _forward_jac(xc.numpy(), table.detach().numpy(), meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound,
+                 n_active, 1024, out.numpy(), jac.numpy())
     return out, jac
 
 
@@ -264,9 +294,11 @@ def table_grad(meta: LevelMeta, x: Tensor, grad: Tensor, n_active: int, rows: in
     gbuf, flags = meta.scratch(rows, F)
     order = _level_order(n_active)
     xn, gn = x.detach().contiguous().numpy(), grad.detach().contiguous().numpy()
-    gj = _NO_JAC if grad_jac is None else grad_jac.detach().contiguous().numpy()
-    _backward(xn, gn, gj, meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound, order, F, grad_jac is not None,
-              gbuf, flags)
+    if grad_jac is None:
+        _backward(xn, gn, meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound, order, F, gbuf, flags)
+    else:
+        _backward_jac(xn, gn, grad_jac.detach().contiguous().numpy(), meta.res, meta.offsets, meta.hashed,
+                      meta.mask, meta.bound, order, F, gbuf, flags)
     starts = meta.offsets[:n_active][order]
     ends = starts + meta.sizes[:n_active][order]
     counts = np.zeros(order.shape[0], dtype=np.int64)
