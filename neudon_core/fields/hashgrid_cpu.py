@@ -50,6 +50,19 @@ if AVAILABLE:
         return p0, pos - np.float32(p0)
 
     @njit(cache=True, inline="always")
+    def _cell(x, n, bound, r):
+        """Lower cell corner and fractions of point n on a level of resolution r."""
+        x0, fx = _axis(x[n, 0], bound, r)
+        y0, fy = _axis(x[n, 1], bound, r)
+        z0, fz = _axis(x[n, 2], bound, r)
+        return x0, y0, z0, fx, fy, fz
+
+    @njit(cache=True, inline="always")
+    def _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz):
+        """d (trilinear weight of a corner) / d x per axis, in the torch path's product order."""
+        return wz * wy * (sx if bx else -sx), wz * (sy if by else -sy) * wx, (sz if bz else -sz) * wy * wx
+
+    @njit(cache=True, inline="always")
     def _corner(c, fx, fy, fz):
         """Offsets (0 / 1 per axis) of cell corner c = bx + 2 by + 4 bz and its per-axis linear factors."""
         bx, by, bz = c & 1, (c >> 1) & 1, (c >> 2) & 1
@@ -79,9 +92,7 @@ if AVAILABLE:
                 h = hashed[lvl]
                 off = offsets[lvl]
                 for n in range(lo, hi):
-                    x0, fx = _axis(x[n, 0], bound, r)
-                    y0, fy = _axis(x[n, 1], bound, r)
-                    z0, fz = _axis(x[n, 2], bound, r)
+                    x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
                     for f in range(F):
                         acc[f] = 0.0
                     for c in range(8):
@@ -102,9 +113,7 @@ if AVAILABLE:
             h = hashed[lvl]
             off = offsets[lvl]
             for n in range(N):
-                x0, fx = _axis(x[n, 0], bound, r)
-                y0, fy = _axis(x[n, 1], bound, r)
-                z0, fz = _axis(x[n, 2], bound, r)
+                x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
                 for c in range(8):
                     bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                     w = wz * wy * wx
@@ -136,17 +145,13 @@ if AVAILABLE:
                 h = hashed[lvl]
                 off = offsets[lvl]
                 for n in range(lo, hi):
-                    x0, fx = _axis(x[n, 0], bound, r)
-                    y0, fy = _axis(x[n, 1], bound, r)
-                    z0, fz = _axis(x[n, 2], bound, r)
+                    x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
                     sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
                     acc[:, :] = 0.0
                     for c in range(8):
                         bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                         w = wz * wy * wx
-                        dwx = wz * wy * (sx if bx else -sx)
-                        dwy = wz * (sy if by else -sy) * wx
-                        dwz = (sz if bz else -sz) * wy * wx
+                        dwx, dwy, dwz = _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz)
                         row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
                         for f in range(F):
                             t = table[row, f]
@@ -169,16 +174,12 @@ if AVAILABLE:
             h = hashed[lvl]
             off = offsets[lvl]
             for n in range(N):
-                x0, fx = _axis(x[n, 0], bound, r)
-                y0, fy = _axis(x[n, 1], bound, r)
-                z0, fz = _axis(x[n, 2], bound, r)
+                x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
                 sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
                 for c in range(8):
                     bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
                     w = wz * wy * wx
-                    dwx = wz * wy * (sx if bx else -sx)
-                    dwy = wz * (sy if by else -sy) * wx
-                    dwz = (sz if bz else -sz) * wy * wx
+                    dwx, dwy, dwz = _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz)
                     row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
                     flags[row] = 1
                     for f in range(F):
