@@ -51,3 +51,33 @@ def test_eikonal_smoothness_bias():
 def test_psnr():
     a = torch.zeros(4, 3)
     assert abs(L.psnr(a + 0.1, a) - 20.0) < 1e-4
+
+
+def _silhouette_losses(radius: float, s: float):
+    """Both mask losses for rays grazing a sphere (true radius 0.3) at offsets on both sides of its rim."""
+    from neudon_core.render.density import alpha_for
+    from neudon_core.render.volume import weights_from_alpha
+
+    true_r = 0.3
+    y = true_r + torch.linspace(-0.02, 0.02, 41)  # closest approach of each ray to the centre
+    mask = y < true_r
+    t = torch.linspace(-0.6, 0.6, 2401)
+    p = torch.stack([t[None].expand(len(y), -1), y[:, None].expand(-1, len(t))], -1)
+    r = p.norm(dim=-1)
+    f = r - radius
+    fprime = p[..., 0] / r  # grad f . d for d = +x
+    delta = torch.full_like(f, float(t[1] - t[0]))
+    w, _ = weights_from_alpha(alpha_for("tuvr", f, fprime, delta, torch.tensor(s)))
+    return L.mask_sdf_bce(f, mask, s).item(), L.mask_bce(w.sum(1), mask).item()
+
+
+def test_mask_sdf_loss_is_unbiased_at_silhouettes():
+    # scan the model sphere's radius: the zero-level loss is smallest at the true radius, the opacity loss
+    # (the density's halo widens the silhouette) at a smaller one
+    s = 0.008
+    radii = [0.3 + k * 0.0005 for k in range(-10, 11)]
+    sdf_l, opa_l = zip(*(_silhouette_losses(rad, s) for rad in radii))
+    best_sdf = radii[min(range(len(radii)), key=sdf_l.__getitem__)]
+    best_opa = radii[min(range(len(radii)), key=opa_l.__getitem__)]
+    assert abs(best_sdf - 0.3) < 0.0006  # one scan step
+    assert best_opa < 0.3 - 0.001

@@ -1,7 +1,7 @@
 """Training configuration: dataclasses, the two profiles and the presets (METHOD.md, one value each).
 
 `paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller, so the demo object
-trains in about eleven minutes on 2 cores. Deviations of `cpu` from `paper` (sizes, schedules, two weights):
+trains in about eleven minutes on 2 cores. Deviations of `cpu` from `paper` (sizes, schedules):
 - grid 8 levels x 4 features, table 2^16, finest 256 (paper: 16 x 8, 2^19, 2048): the cost is per
   (point, level, corner); finer levels than the images' pixel footprint only added surface noise (measured);
 - MLPs 64 wide, colour 2 hidden layers (paper 256 / 4): CPU matmuls dominate otherwise;
@@ -13,7 +13,9 @@ trains in about eleven minutes on 2 cores. Deviations of `cpu` from `paper` (siz
   scale below the final sample spacing left a lumpy surface (mean |SDF| on GT 1.02% -> 0.88% of the
   radius, PSNR 25.8 -> 28.6 dB at 1.2k iterations going from 0.003 to 0.01); at 3.5k iterations 0.008
   beat 0.01 and 0.006 (0.436% / 32.2 dB vs 0.475% at 2.8k / 31.8 dB and 0.437% / 30.6 dB);
-- eikonal weight 0.1 (paper 0.01): the short run has no time to let a weak eikonal term act;
+- (eikonal weight kept at the paper's 0.01: at 3.5k iterations the 0.1 of earlier, shorter cpu profiles
+  pulled the convex parts ~0.0036 inside the truth: mean |SDF| on GT 0.436% vs 0.376% of the radius;
+  0.003 gave 0.452%);
 - numerical gradients with the 4-tap tetrahedron stencil and step U(0, 0.02) (paper: 6 taps, U(0, 0.1)):
   4 instead of 6 extra SDF evaluations per sample in stage 1;
 - 3500 iterations (paper 300k; 0.19 s/it on 2 cores with the fused CPU grid kernels); stage switch at
@@ -108,7 +110,8 @@ class LossConfig:
     smooth_points: int = 4096
     lipschitz: float = 1e-5
     curvature: float = 0.0  # Neuralangelo
-    mask: float = 0.1  # opacity vs mask BCE where masks are present
+    mask: float = 0.1  # silhouette loss weight where masks are present
+    mask_kind: str = "opacity"  # opacity: rendered opacity vs mask (NeuS) | sdf: zero level vs mask (IDR)
     adaptive: bool = True  # uncertainty-adaptive weights on eikonal and smoothness (stage 2)
     adaptive_stage1: bool = False
     mu: float = 0.8
@@ -205,7 +208,6 @@ def _apply_cpu(cfg: Config) -> None:
     t.iters, t.num_step_max, t.num_step_min, t.num_taps = 3500, 0.02, 1.0 / (4 * 256), 4
     t.ckpt_every, t.preview_every, t.log_every = 500, 700, 25
     t.chunk = 2048
-    cfg.loss.eikonal = 0.1
     cfg.loss.smooth_points = 1024
     cfg.loss.bias_ramp_frac = 0.1
 
@@ -292,6 +294,8 @@ def validate_config(cfg: Config) -> None:
     for k in ("density_stage1", "density_stage2"):
         if getattr(cfg.render, k) not in ("volsdf", "tuvr", "neus"):
             raise ConfigError(f"render.{k} must be volsdf, tuvr or neus")
+    if cfg.loss.mask_kind not in ("sdf", "opacity"):
+        raise ConfigError("loss.mask_kind must be sdf or opacity")
     for k in ("grad_stage1", "grad_stage2"):
         if getattr(cfg.train, k) not in ("numerical", "analytic"):
             raise ConfigError(f"train.{k} must be numerical or analytic")

@@ -45,8 +45,19 @@ def smoothness(n0: torch.Tensor, n1: torch.Tensor, weights: torch.Tensor | None 
 
 
 def mask_bce(acc: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """NeuS-style: rendered opacity vs mask. Biased at finite scale: the density's halo makes a silhouette
+    look ~0.25 s wider than the zero level (more at high curvature), so the fit shrinks convex parts."""
     a = acc.clamp(1e-4, 1 - 1e-4)
     return torch.nn.functional.binary_cross_entropy(a, mask.to(a.dtype))
+
+
+def mask_sdf_bce(f: torch.Tensor, mask: torch.Tensor, eps: float) -> torch.Tensor:
+    """IDR-style: a ray hits iff its smallest SDF sample is negative, a logistic of -min f / eps vs the mask.
+
+    Supervises the zero level itself, so silhouettes are not biased by the density's halo; `eps` follows
+    the density scale so the penalty sharpens with the surface. f: (rays, samples)."""
+    logit = -f.min(dim=1).values / eps
+    return torch.nn.functional.binary_cross_entropy_with_logits(logit, mask.to(logit.dtype))
 
 
 def curvature(laplacian: torch.Tensor) -> torch.Tensor:

@@ -134,7 +134,11 @@ class Trainer:
         if lc.curvature > 0 and out["laplacian"] is not None:
             parts["curvature"] = (lc.curvature, L.curvature(out["laplacian"]))
         if lc.mask > 0 and "mask" in batch:
-            parts["mask"] = (lc.mask, L.mask_bce(out["acc"], batch["mask"]))
+            if lc.mask_kind == "sdf":
+                f_rays = out["f"].reshape(out["weights"].shape)
+                parts["mask"] = (lc.mask, L.mask_sdf_bce(f_rays, batch["mask"], S.s_sched(cfg, step)))
+            else:
+                parts["mask"] = (lc.mask, L.mask_bce(out["acc"], batch["mask"]))
         total = sum(w * v for w, v in parts.values())
         return total, {k: v for k, (_, v) in parts.items()}
 
