@@ -111,7 +111,7 @@ class LossConfig:
     lipschitz: float = 1e-5
     curvature: float = 0.0  # Neuralangelo
     mask: float = 0.1  # silhouette loss weight where masks are present
-    mask_kind: str = "opacity"  # opacity: rendered opacity vs mask (NeuS) | sdf: zero level vs mask (IDR)
+    mask_kind: str = "opacity"  # opacity (NeuS) | sdf: zero level vs mask (IDR); sdf measured worse on the demo
     adaptive: bool = True  # uncertainty-adaptive weights on eikonal and smoothness (stage 2)
     adaptive_stage1: bool = False
     mu: float = 0.8
