@@ -105,3 +105,23 @@ def test_uncertainty_positive_with_floor():
     net = UncertaintyNet(in_feats=6, hidden=16, layers=2, floor=1e-6, init_var=1e-4)
     v = net(torch.randn(50, 3), torch.randn(50, 6))
     assert torch.all(v >= 1e-6) and torch.allclose(v.mean(), torch.tensor(1e-4), rtol=0.2)
+
+
+def test_indoor_init_sphere_encloses_every_camera():
+    """Cameras that start on the solid side never free themselves (the built-in room's old failure)."""
+    from neudon_core.fields.fieldset import FieldSet
+    from neudon_core.train.config import resolve_config
+
+    cfg = resolve_config("baseline", "cpu")  # 64-wide: the noisiest init
+    gen = torch.Generator().manual_seed(3)
+    cams = (torch.rand(96, 3, generator=gen) * 2 - 1) * torch.tensor([0.6, 0.45, 0.22])
+    torch.manual_seed(0)
+    fs = FieldSet(cfg, 8, "indoor", cams.numpy())
+    with torch.no_grad():
+        f = fs.geometry.sdf(cams).ravel()
+    assert (f > 0).all(), f"{(f <= 0).sum()} cameras start inside the solid"
+    cfg.model.indoor_radius = 0.5  # the old fixed radius: some cameras start inside
+    torch.manual_seed(0)
+    with torch.no_grad():
+        f_old = FieldSet(cfg, 8, "indoor", cams.numpy()).geometry.sdf(cams).ravel()
+    assert (f_old <= 0).any()

@@ -228,3 +228,17 @@ def test_cli_fit_and_resume_other_config(tiny_scene, tmp_path):
 def test_fit_rejects_a_missing_scene(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         fit(tmp_path / "nothing", tmp_path / "run", tiny(iters=2), show_progress=False)
+
+
+def test_bias_weight_by_kind_and_profile():
+    from neudon_core.train import schedules as S
+    from neudon_core.train.config import resolve_config
+
+    paper, cpu = resolve_config("neudonatello", "paper"), resolve_config("neudonatello", "cpu")
+    end = int(paper.loss.bias_ramp_frac * paper.train.iters)
+    assert S.bias_weight(paper, 0, "indoor") == pytest.approx(0.001)
+    assert S.bias_weight(paper, end, "indoor") == pytest.approx(0.1)
+    assert S.bias_weight(paper, 0, "outdoor") == pytest.approx(0.2)
+    # the cpu profile drops it indoors (it dragged the built-in room's surfaces onto the cameras)
+    assert S.bias_weight(cpu, 10, "indoor") == 0.0
+    assert S.bias_weight(cpu, cpu.train.iters // 10, "object") == pytest.approx(0.1)

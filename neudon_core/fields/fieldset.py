@@ -14,14 +14,34 @@ from .scale import ScaleNet
 from .uncertainty import UncertaintyNet
 
 
+INDOOR_CAMERA_MARGIN = 1.25
+
+
+def init_radius(m, camera_centers) -> float:
+    """Radius of the inside-out init sphere: every camera must start in free space.
+
+    Why: a camera that starts inside the solid side renders every ray opaque at its first sample, and the
+    colour network can paint the image right there, so nothing pushes the surface away again. On the
+    built-in room the old fixed radius 0.5 left 28 % of the cameras inside (noisy 64-wide init) and 60 %
+    at the end of the fit (F1@0.01 0.03). The margin covers the init's ~0.08 deviation from a sphere.
+    """
+    if m.indoor_radius > 0:
+        return float(m.indoor_radius)
+    if camera_centers is None or len(camera_centers) == 0:
+        return float(m.sphere_radius)
+    far = float(torch.as_tensor(camera_centers, dtype=torch.float64).norm(dim=-1).max())
+    return max(float(m.sphere_radius), INDOOR_CAMERA_MARGIN * far)
+
+
 class FieldSet(nn.Module):
-    def __init__(self, cfg, n_images: int, scene_kind: str):
+    def __init__(self, cfg, n_images: int, scene_kind: str, camera_centers=None):
         super().__init__()
         g, m, p = cfg.grid, cfg.model, cfg.proposal
         spec = HashGridConfig(g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res, 1.0, g.init_scale)
         self.scene_kind = scene_kind
-        self.geometry = GeometryNet(spec, m.geo_hidden, m.z_dim, m.sphere_radius, inside_out=scene_kind == "indoor",
-                                    grid_impl=g.impl)
+        indoor = scene_kind == "indoor"
+        r = init_radius(m, camera_centers) if indoor else m.sphere_radius
+        self.geometry = GeometryNet(spec, m.geo_hidden, m.z_dim, r, inside_out=indoor, grid_impl=g.impl)
         e = self.geometry.grid.out_dim
         self.uncertainty = (UncertaintyNet(e, m.unc_hidden, m.unc_layers, m.var_floor, m.var_init)
                             if m.uncertainty else None)

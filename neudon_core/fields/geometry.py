@@ -30,14 +30,20 @@ class GeometryNet(nn.Module):
 
     @torch.no_grad()
     def _geometric_init(self, r: float, inside_out: bool) -> None:
-        """SAL/IDR sphere init: f(x) ~ |x| - r (or r - |x| seen from inside a room)."""
+        """SAL/IDR sphere init: f(x) ~ |x| - r (or r - |x| seen from inside a room).
+
+        The hidden units' xyz weights point along a randomly rotated Fibonacci sphere instead of IDR's
+        Gaussian draws: sum_k relu(u_k . x) is then a quadrature of |x| * h / 4. Why: with the cpu
+        profile's 64 units the Gaussian init deviated from the sphere by up to 21 % of |x| (1.5 % now), so
+        an inside-out sphere meant to enclose every camera of a room still left some on the solid side.
+        """
         h = self.lin1.out_features
-        nn.init.normal_(self.lin1.weight[:, :3], 0.0, math.sqrt(2.0) / math.sqrt(h))
+        rho = math.sqrt(6.0 / h)  # the row norm of IDR's N(0, 2/h) weights
+        self.lin1.weight[:, :3] = rho * _fibonacci_directions(h)
         self.lin1.weight[:, 3:].zero_()
         self.lin1.bias.zero_()
         nn.init.normal_(self.lin2.weight, 0.0, 1e-4)
-        mean = math.sqrt(math.pi) / math.sqrt(h)
-        self.lin2.weight[0].normal_(-mean if inside_out else mean, 1e-4)
+        self.lin2.weight[0] = (-4.0 if inside_out else 4.0) / (h * rho)
         self.lin2.bias.zero_()
         self.lin2.bias[0] = r if inside_out else -r
         # the feature outputs start as random projections so the colour network sees position early
@@ -95,6 +101,17 @@ class GeometryNet(nn.Module):
         if with_laplacian:
             return grad, f6.sum(1)
         return grad, None
+
+
+def _fibonacci_directions(n: int) -> torch.Tensor:
+    """n near-uniform unit vectors (Fibonacci lattice), rotated at random (torch's RNG, so seeded)."""
+    i = torch.arange(n, dtype=torch.float64) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    rz = torch.sqrt(1.0 - z * z)
+    u = torch.stack([rz * torch.cos(phi), rz * torch.sin(phi), z], dim=1)
+    q, _ = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64))
+    return (u @ q).float()
 
 
 _TETRA = ((1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0), (1.0, 1.0, 1.0))

@@ -18,6 +18,12 @@ trains in about eleven minutes on 2 cores. Deviations of `cpu` from `paper` (siz
   0.003 gave 0.452%);
 - numerical gradients with the 4-tap tetrahedron stencil and step U(0, 0.02) (paper: 6 taps, U(0, 0.1)):
   4 instead of 6 extra SDF evaluations per sample in stage 1;
+- no bias correction indoors (paper: ramp 0.001 -> 0.1): on the built-in room it dragged the surfaces
+  onto the cameras (after 400 iterations 100% of the cameras inside the solid with it, 0% without it;
+  3.5k iterations: F1@0.01 0.03 -> 0.25, held-out PSNR 25.1 -> 39.9 dB; started only at 30% of the run
+  it still put 21% of the cameras inside by 43%). With 32 final samples the weight peak t* sits up to a
+  sample spacing in front of the zero level, so max(f(t* + eps), 0) keeps pulling the surface forward;
+  objects keep it (their rays are masked to the silhouette and the mask loss holds the outline);
 - 3500 iterations (paper 300k; 0.19 s/it on 2 cores with the fused CPU grid kernels); stage switch at
   half the run in both.
 """
@@ -52,7 +58,8 @@ class GridConfig:
 class ModelConfig:
     geo_hidden: int = 256
     z_dim: int = 256
-    sphere_radius: float = 0.5  # geometric init; indoor scenes use the inside-out sphere automatically
+    sphere_radius: float = 0.5  # geometric init of objects (and the smallest inside-out radius indoors)
+    indoor_radius: float = 0.0  # inside-out init sphere of indoor scenes; 0: enclose every camera (see FieldSet)
     uncertainty: bool = True  # phi_u + Monte Carlo propagation (off in `baseline`)
     unc_hidden: int = 256
     unc_layers: int = 2
@@ -104,6 +111,7 @@ class LossConfig:
     bias: float = -1.0  # -1: by scene kind (outdoor 0.2; indoor and objects ramp 0.001 -> 0.1)
     bias_ramp: tuple = (0.001, 0.1)
     bias_ramp_frac: float = 10_000 / 300_000
+    bias_kinds: tuple = ("object", "indoor", "outdoor")  # scene kinds that use it (the cpu profile drops indoor)
     bias_eps: float = 5e-4
     smooth: float = 0.005
     smooth_eps: float = 0.01
@@ -210,6 +218,7 @@ def _apply_cpu(cfg: Config) -> None:
     t.chunk = 2048
     cfg.loss.smooth_points = 1024
     cfg.loss.bias_ramp_frac = 0.1
+    cfg.loss.bias_kinds = ("object", "outdoor")
 
 
 def _apply_preset(cfg: Config, preset: str) -> None:
@@ -294,6 +303,10 @@ def validate_config(cfg: Config) -> None:
     for k in ("density_stage1", "density_stage2"):
         if getattr(cfg.render, k) not in ("volsdf", "tuvr", "neus"):
             raise ConfigError(f"render.{k} must be volsdf, tuvr or neus")
+    from ..scene.model import KINDS
+
+    if any(k not in KINDS for k in cfg.loss.bias_kinds):
+        raise ConfigError(f"loss.bias_kinds must name scene kinds ({', '.join(KINDS)})")
     if cfg.loss.mask_kind not in ("sdf", "opacity"):
         raise ConfigError("loss.mask_kind must be sdf or opacity")
     for k in ("grad_stage1", "grad_stage2"):

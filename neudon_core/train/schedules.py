@@ -38,6 +38,8 @@ def s_sched(cfg, step: int) -> float:
 
 def bias_weight(cfg, step: int, kind: str) -> float:
     """Outdoor 0.2; indoor (and objects) ramp 0.001 -> 0.1 over the first 10k of 300k iterations."""
+    if kind not in cfg.loss.bias_kinds:
+        return 0.0
     w = cfg.loss.bias
     if w >= 0:
         return w
