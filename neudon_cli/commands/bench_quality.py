@@ -34,6 +34,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         set_: List[str] = typer.Option([], "--set", help="config override for every entry (key=value)"),
         markdown: Optional[Path] = typer.Option(None, "--markdown", help="also write the tables into this markdown file "
                                                 "(section replaced in place, e.g. examples/benchmarks.md)"),
+        cached: bool = typer.Option(False, "--cached", help="run nothing: tables from the entries already finished in "
+                                    "OUT/results (the others listed as not run)"),
     ) -> None:
         from neudon_core.bench.quality import MD_SECTION, QualityBenchConfig, markdown_section, rich_tables, run_quality_bench
         from neudon_core.errors import ConfigError
@@ -44,7 +46,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         except ValueError:
             raise ConfigError(f"--nmc: expected comma-separated integers, got {nmc!r}") from None
         cfg = QualityBenchConfig(scenes=_csv(scenes), presets=_csv(presets), nmc=nmc_t, iters=iters, profile=profile,
-                                 res=res, views=views, size=size, seed=seed, out=out, device=device, overrides=list(set_))
+                                 res=res, views=views, size=size, seed=seed, out=out, device=device, overrides=list(set_),
+                                 cached_only=cached)
         command = "neudon " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         report = run_quality_bench(cfg, command=command)
         for t in rich_tables(report):

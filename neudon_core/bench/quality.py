@@ -43,6 +43,7 @@ class QualityBenchConfig:
     out: Path = Path("bench-quality")
     device: str | None = None
     overrides: list[str] = field(default_factory=list)
+    cached_only: bool = False  # tables from the finished entries in OUT/results; run nothing
 
     def validate(self) -> None:
         from ..train.config import PRESETS
@@ -113,6 +114,21 @@ def _scene_dir(cfg: QualityBenchConfig, kind: str) -> Path:
     return d
 
 
+def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
+    """The finished entry from OUT/results when it was made with exactly these settings, else None."""
+    cache = Path(cfg.out) / "results" / f"{e.key}.json"
+    if not cache.is_file():
+        return None
+    try:
+        doc = json.loads(cache.read_text())
+    except json.JSONDecodeError:
+        return None
+    if doc.get("signature") != _signature(cfg, entry_config(cfg, e)):
+        return None
+    doc["cached"] = True
+    return doc
+
+
 def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, Any]:
     """One entry, from its cache when the settings match; otherwise fit (resuming) -> mesh -> eval."""
     from ..demo.pipeline import fit_mesh_eval
@@ -121,14 +137,9 @@ def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, A
     tcfg = entry_config(cfg, e)
     sig = _signature(cfg, tcfg)
     cache = out / "results" / f"{e.key}.json"
-    if cache.is_file():
-        try:
-            doc = json.loads(cache.read_text())
-            if doc.get("signature") == sig:
-                doc["cached"] = True
-                return doc
-        except json.JSONDecodeError:
-            pass
+    doc = cached_entry(cfg, e)
+    if doc is not None:
+        return doc
     run_dir = out / "runs" / e.key
     if (run_dir / runs.CONFIG).is_file():
         try:
@@ -158,6 +169,11 @@ def run_quality_bench(cfg: QualityBenchConfig, command: str = "neudon bench qual
     t0 = time.perf_counter()
     scenes: dict[str, Path] = {}
     for i, e in enumerate(entries):
+        if cfg.cached_only:
+            doc = cached_entry(cfg, e)
+            results.append(doc if doc is not None else {"key": e.key, "scene": e.scene, "preset": e.preset,
+                                                         "group": e.group, "missing": True})
+            continue
         console.rule(f"[bold][{i + 1}/{len(entries)}] {e.key}")
         try:
             if e.scene not in scenes:
@@ -213,7 +229,8 @@ def table_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]], list
     for r in report["entries"]:
         m = r.get("metrics")
         if m is None:
-            row = [r["scene"], r["preset"], *["—"] * len(COLUMNS), f"failed: {r.get('error', '')[:60]}"]
+            why = "not run" if r.get("missing") else f"failed: {r.get('error', '')[:60]}"
+            row = [r["scene"], r["preset"], *["—"] * len(COLUMNS), why]
         else:
             row = [r["scene"], r["preset"], *[fmt(m.get(k), d) for k, _, d in COLUMNS], f"{r['timings_s']['fit']:.0f}"]
         if r.get("group") != "nmc":
@@ -253,7 +270,9 @@ def markdown_section(report: dict[str, Any], label: str = "") -> str:
              f"- Date: {report['date']}; machine: {machine_line(report['machine'])}.",
              f"- Command: `{report['command']}`",
              f"- Settings: `{s['profile']}` profile, {s['iters_effective']} iterations per entry, mesh res {s['res']}, "
-             f"scenes {', '.join(s['scenes'])}; distances in normalised units; wall time {report['wall_s'] / 60:.1f} min.",
+             f"scenes {', '.join(s['scenes'])}; distances in normalised units; "
+             + ("tables rebuilt from the finished entries cached in OUT/results (`--cached`; `fit s`: each entry's own fit)."
+                if s.get("cached_only") else f"wall time {report['wall_s'] / 60:.1f} min."),
              "- Acc / Comp / Chamfer: mean distances (lower is better); P / R / F1 at the threshold (higher is better); "
              "AUSE: area between the uncertainty and oracle sparsification curves (lower is better; — when the preset has no uncertainty).",
              "", md_table(heads, main, 2)]

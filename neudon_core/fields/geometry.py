@@ -32,18 +32,26 @@ class GeometryNet(nn.Module):
     def _geometric_init(self, r: float, inside_out: bool) -> None:
         """SAL/IDR sphere init: f(x) ~ |x| - r (or r - |x| seen from inside a room).
 
-        The hidden units' xyz weights point along a randomly rotated Fibonacci sphere instead of IDR's
-        Gaussian draws: sum_k relu(u_k . x) is then a quadrature of |x| * h / 4. Why: with the cpu
-        profile's 64 units the Gaussian init deviated from the sphere by up to 21 % of |x| (1.5 % now), so
-        an inside-out sphere meant to enclose every camera of a room still left some on the solid side.
+        Inside-out, the hidden units' xyz weights point along a randomly rotated Fibonacci sphere instead of
+        IDR's Gaussian draws: sum_k relu(u_k . x) is then a quadrature of |x| * h / 4. Why: with the cpu
+        profile's 64 units the Gaussian init deviates from the sphere by up to 21 % of |x| (1.5 % with the
+        lattice), so a sphere meant to enclose every camera of a room still left some on the solid side.
+        Objects keep IDR's draws, the demo's measured configuration: one demo-object fit with the lattice
+        grew a hidden interior shell (F1@0.005 0.62 vs 0.80, one run each; trajectory or init, not settled).
         """
         h = self.lin1.out_features
-        rho = math.sqrt(6.0 / h)  # the row norm of IDR's N(0, 2/h) weights
-        self.lin1.weight[:, :3] = rho * _fibonacci_directions(h)
+        if inside_out:
+            rho = math.sqrt(6.0 / h)  # the typical row norm of IDR's N(0, 2/h) weights
+            self.lin1.weight[:, :3] = rho * _fibonacci_directions(h)
+        else:
+            nn.init.normal_(self.lin1.weight[:, :3], 0.0, math.sqrt(2.0) / math.sqrt(h))
         self.lin1.weight[:, 3:].zero_()
         self.lin1.bias.zero_()
         nn.init.normal_(self.lin2.weight, 0.0, 1e-4)
-        self.lin2.weight[0] = (-4.0 if inside_out else 4.0) / (h * rho)
+        if inside_out:
+            self.lin2.weight[0] = -4.0 / (h * rho)
+        else:
+            self.lin2.weight[0].normal_(math.sqrt(math.pi) / math.sqrt(h), 1e-4)
         self.lin2.bias.zero_()
         self.lin2.bias[0] = r if inside_out else -r
         # the feature outputs start as random projections so the colour network sees position early

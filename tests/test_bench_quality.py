@@ -1,0 +1,32 @@
+"""`neudon bench quality` at a tiny setting: one real entry, its cache, and tables rebuilt from the cache."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from neudon_core.bench.quality import QualityBenchConfig, markdown_section, run_quality_bench
+
+TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
+        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
+        "train.preview_every=0", "train.eval_views=1", "train.ckpt_every=20", "train.chunk=512"]
+
+
+@pytest.mark.e2e
+def test_tiny_bench_runs_caches_and_rebuilds(tmp_path):
+    base = dict(scenes=("room",), nmc=(), iters=20, res=32, views=8, size=32, out=tmp_path / "bq", overrides=TINY)
+    r1 = run_quality_bench(QualityBenchConfig(presets=("baseline",), **base))
+    (e,) = r1["entries"]
+    assert not e["cached"] and e["key"] == "room-baseline"
+    assert all(math.isfinite(e["metrics"][k]) for k in ("chamfer", "f1@0.01", "psnr"))
+    # the same settings come from the cache; `--cached` runs nothing and lists what is missing
+    r2 = run_quality_bench(QualityBenchConfig(presets=("baseline", "neudonatello"), cached_only=True, **base))
+    got = {x["key"]: x for x in r2["entries"]}
+    assert got["room-baseline"]["cached"] and got["room-baseline"]["metrics"] == e["metrics"]
+    assert got["room-neudonatello"].get("missing")
+    md = markdown_section(r2)
+    assert "not run" in md and "rebuilt from the finished entries" in md
+    # other settings do not reuse the cached entry
+    r3 = run_quality_bench(QualityBenchConfig(presets=("baseline",), cached_only=True, **{**base, "res": 48}))
+    assert r3["entries"][0].get("missing")
