@@ -49,7 +49,7 @@ class Trainer:
         self.scene, self.cfg, self.device = scene, cfg, device
         torch.manual_seed(cfg.train.seed)
         self.data = RaySource(scene, device)
-        centers = np.array([scene.normalization.c2w_normalized(fr.camera.c2w)[:3, 3] for fr in scene.frames])
+        centers = scene.normalization.to_normalized(scene.camera_centers())
         self.fields = FieldSet(cfg, len(self.data.indices), scene.kind, centers).to(device)
         f = self.fields
         fg = [*f.geometry.parameters(), *f.color.parameters(), *f.scale.parameters()]
