@@ -242,3 +242,23 @@ def test_bias_weight_by_kind_and_profile():
     # the cpu profile drops it indoors (it dragged the built-in room's surfaces onto the cameras)
     assert S.bias_weight(cpu, 10, "indoor") == 0.0
     assert S.bias_weight(cpu, cpu.train.iters // 10, "object") == pytest.approx(0.1)
+
+
+def test_curvature_weight_follows_neuralangelo_schedule():
+    from neudon_core.train import schedules as S
+    from neudon_core.train.config import resolve_config
+
+    cfg = resolve_config("neuralangelo", "cpu")
+    w0, it = cfg.loss.curvature, cfg.train.iters
+    growth = S.grid_growth(cfg)
+    assert growth == pytest.approx((cfg.grid.finest_res / cfg.grid.base_res) ** (1 / (cfg.grid.n_levels - 1)))
+    warm_end = int(cfg.schedule.warmup_frac * it)
+    assert S.curvature_weight(cfg, 0) == 0.0  # warm-up starts from zero
+    start = S.active_levels(cfg, warm_end)
+    assert S.curvature_weight(cfg, warm_end) == pytest.approx(w0 / growth ** (start - 1))
+    # once every level is active the weight is w0 / growth^(L - 1), and it only falls on the way there
+    assert S.active_levels(cfg, it) == cfg.grid.n_levels
+    assert S.curvature_weight(cfg, it) == pytest.approx(w0 / growth ** (cfg.grid.n_levels - 1))
+    ws = [S.curvature_weight(cfg, s) for s in range(warm_end, it, 50)]
+    assert all(b <= a for a, b in zip(ws, ws[1:])) and ws[-1] < ws[0]
+    assert S.curvature_weight(resolve_config("neus", "cpu"), it // 2) == 0.0  # no curvature term elsewhere

@@ -50,6 +50,31 @@ def bias_weight(cfg, step: int, kind: str) -> float:
     return a + (b - a) * t
 
 
+def grid_growth(cfg) -> float:
+    """Resolution ratio between consecutive levels of the geometry grid."""
+    g = cfg.grid
+    return math.exp((math.log(g.finest_res) - math.log(g.base_res)) / max(g.n_levels - 1, 1))
+
+
+def curvature_weight(cfg, step: int) -> float:
+    """Neuralangelo's curvature weight: ramped up over the lr warm-up, then divided by growth^(active - 1).
+
+    Why the decay: the Laplacian of a finer field is larger, so a fixed weight ends up smoothing away the
+    detail the new levels add (measured on the built-in room: with the fixed 5e-4 the learned NeuS scale
+    stayed at 0.06 instead of falling below 0.01, F1@0.01 0.05). Neuralangelo applies the undecayed weight
+    during the warm-up and the decayed one after it; here the decay applies throughout, so the weight
+    never jumps.
+    """
+    w = cfg.loss.curvature
+    if w <= 0:
+        return 0.0
+    s, p = cfg.schedule, _progress(cfg, step)
+    warm = min(1.0, p / s.warmup_frac) if s.warmup_frac > 0 else 1.0
+    if s.coarse_to_fine:
+        w = w / grid_growth(cfg) ** (active_levels(cfg, step) - 1)
+    return w * warm
+
+
 def active_levels(cfg, step: int) -> int:
     """Neuralangelo coarse-to-fine level activation."""
     s, L = cfg.schedule, cfg.grid.n_levels

@@ -84,9 +84,7 @@ class Trainer:
         fixed = 0.0
         if cfg.train.num_step_mode == "voxel":
             n = S.active_levels(cfg, step)
-            g = cfg.grid
-            growth = math.exp((math.log(g.finest_res) - math.log(g.base_res)) / max(g.n_levels - 1, 1))
-            fixed = max(2.0 / (g.base_res * growth ** (n - 1)), cfg.train.num_step_min)
+            fixed = max(2.0 / (cfg.grid.base_res * S.grid_growth(cfg) ** (n - 1)), cfg.train.num_step_min)
         return RenderState(
             stage=stage_at(cfg, step), density=set_["density"], grad_mode=set_["grad_mode"],
             s_sched=S.s_sched(cfg, step), mc=training and set_["nll"] > 0, training=training,
@@ -133,7 +131,7 @@ class Trainer:
         if "interlevel" in out:
             parts["interlevel"] = (cfg.proposal.interlevel_weight, out["interlevel"])
         if lc.curvature > 0 and out["laplacian"] is not None:
-            parts["curvature"] = (lc.curvature, L.curvature(out["laplacian"]))
+            parts["curvature"] = (S.curvature_weight(cfg, step), L.curvature(out["laplacian"]))
         if lc.mask > 0 and "mask" in batch:
             if lc.mask_kind == "sdf":
                 f_rays = out["f"].reshape(out["weights"].shape)
