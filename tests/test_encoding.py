@@ -219,6 +219,26 @@ def test_bench_case_runs_and_reports_phases():
     assert r.total_s == pytest.approx(r.forward_s + r.backward_s + r.step_s)
 
 
+@pytest.mark.skipif(not hashgrid_cpu.AVAILABLE, reason="numba CPU kernels unavailable")
+def test_bench_floor_touches_the_rows_the_grid_uses():
+    """The floor case must move the same rows as a real step, or its 'max speed-up' means nothing."""
+    import numpy as np
+
+    from neudon_core.bench import encoding_floor
+    from neudon_core.bench.encoding import ray_points, run_case
+
+    grid = HashGrid(SMALL, "fast")
+    x = ray_points(480, torch.device("cpu"))
+    meta = grid._kernel_meta()
+    rows = np.empty((grid.n_active, 480, 8), dtype=np.int64)
+    encoding_floor._corner_rows(x.numpy(), meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound,
+                                grid.n_active, rows)
+    idx, _ = grid._fast_weights(x, with_dw=False)
+    assert np.array_equal(rows, idx.numpy())
+    r = run_case("cpu", "floor", 480, repeats=1, warmup=0, device_name="cpu")
+    assert r.impl == "floor" and r.forward_s > 0 and r.backward_s > 0 and r.step_s > 0
+
+
 def test_bench_cli_rejects_unknown_size_with_exit_2(monkeypatch, capsys):
     import sys
 

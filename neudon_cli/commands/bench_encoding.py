@@ -52,13 +52,17 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             table.add_column(col, justify="left" if col in ("size", "impl") else "right")
         ratio = {(r["size"], r["points"], "fast"): r["speedup_total"] for r in result["ratios"]}
         ratio.update({(r["size"], r["points"], "fast-torch"): r["speedup_total_fast_torch"] for r in result["ratios"]})
+        ratio.update({(r["size"], r["points"], "floor"): r.get("speedup_total_floor") for r in result["ratios"]})
         for c in result["cases"]:
             x = ratio.get((c["size"], c["points"], c["impl"]))
-            speed = f"{x:.1f}x" if x is not None else ""
+            speed = "" if x is None else (f"max {x:.1f}x" if c["impl"] == "floor" else f"{x:.1f}x")
             table.add_row(
                 c["size"], str(c["points"]), c["impl"], f"{c['forward_s']:.3f}", f"{c['backward_s']:.3f}",
                 f"{c['step_s']:.3f}", f"{c['total_s']:.3f}", f"{c['peak_mb']:.0f}", speed,
             )
         console.print(table)
+        if any(c["impl"] == "floor" for c in result["cases"]):
+            console.print("floor: the bare memory traffic of the batch (gather, scatter, touched rows) with nothing "
+                          "computed; 'max' is the most any implementation could gain over the reference here.")
         write_json(json_out, result)
         console.print(f"wrote {json_out}")

@@ -97,6 +97,8 @@ def run_case(size: str, impl: str, n_points: int, repeats: int, warmup: int, dev
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     torch.manual_seed(0)
     grid = HashGrid(grid_config(size), "reference" if impl == "reference" else "fast").to(device)
+    if impl == "floor":
+        return _floor_case(size, grid, n_points, repeats, warmup, device, rss0)
     if impl == "fast-torch":  # the sparse path in plain torch ops: no fused CPU kernels (this worker only)
         grid.use_kernels = False
         hashgrid_cpu.AVAILABLE = False
@@ -146,6 +148,23 @@ def run_case(size: str, impl: str, n_points: int, repeats: int, warmup: int, dev
     )
 
 
+def _floor_case(size: str, grid, n_points: int, repeats: int, warmup: int, device, rss0: int) -> CaseResult:
+    """The bare memory traffic of one batch (see `encoding_floor`): no implementation can go below it."""
+    from neudon_core.bench import encoding_floor
+
+    def timer(fn) -> float:
+        t = time.perf_counter()
+        fn()
+        return time.perf_counter() - t
+
+    times = encoding_floor.floor_phases(grid, ray_points(n_points, device, seed=0), repeats, warmup, timer)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    return CaseResult(size=size, impl="floor", points=n_points, device=str(device), forward_s=med["forward"],
+                      backward_s=med["backward"], step_s=med["step"], total_s=sum(med.values()),
+                      peak_mb=(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024,
+                      raw=dict(times=times, table_rows=grid.table.shape[0], params=grid.table.numel(), cpu_kernels=True))
+
+
 def _run_worker(case: dict, threads: int) -> CaseResult:
     cmd = [sys.executable, "-m", "neudon_core.bench.encoding", json.dumps(dict(case, threads=threads))]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
@@ -156,12 +175,13 @@ def _run_worker(case: dict, threads: int) -> CaseResult:
 
 
 def impls(cfg: EncodingBenchConfig) -> tuple[str, ...]:
-    """fast (fused CPU kernels where they apply), the reference, and on CPU the plain-torch sparse path too."""
+    """fast (fused CPU kernels where they apply), the reference, and on CPU the plain-torch sparse path and the
+    memory-traffic floor too."""
     from neudon_core.device import pick_device
     from neudon_core.fields import hashgrid_cpu
 
     on_cpu = pick_device(cfg.device).type == "cpu"
-    return ("fast", "fast-torch", "reference") if on_cpu and hashgrid_cpu.AVAILABLE else ("fast", "reference")
+    return ("fast", "fast-torch", "reference", "floor") if on_cpu and hashgrid_cpu.AVAILABLE else ("fast", "reference")
 
 
 def cases(cfg: EncodingBenchConfig) -> list[dict]:
@@ -192,9 +212,11 @@ def run_bench(cfg: EncodingBenchConfig, on_case=None) -> dict:
             f = next(r for r in results if (r.size, r.points, r.impl) == (size, n, "fast"))
             ref = next(r for r in results if (r.size, r.points, r.impl) == (size, n, "reference"))
             ft = next((r for r in results if (r.size, r.points, r.impl) == (size, n, "fast-torch")), None)
+            fl = next((r for r in results if (r.size, r.points, r.impl) == (size, n, "floor")), None)
             ratios.append(
                 dict(
                     speedup_total_fast_torch=None if ft is None else ref.total_s / ft.total_s,
+                    speedup_total_floor=None if fl is None else ref.total_s / fl.total_s,
                     size=size,
                     points=n,
                     speedup_total=ref.total_s / f.total_s,
