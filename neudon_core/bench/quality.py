@@ -172,6 +172,7 @@ def run_quality_bench(cfg: QualityBenchConfig, command: str = "neudon bench qual
         if cfg.cached_only:
             doc = cached_entry(cfg, e)
             results.append(doc if doc is not None else {"key": e.key, "scene": e.scene, "preset": e.preset,
+                                                         "n_mc": entry_config(cfg, e).render.n_mc,
                                                          "group": e.group, "missing": True})
             continue
         console.rule(f"[bold][{i + 1}/{len(entries)}] {e.key}")
@@ -220,11 +221,17 @@ COLUMNS = (("accuracy", "Acc", 4), ("completeness", "Comp", 4), ("chamfer", "Cha
            ("recall@0.005", "R@0.005", 3), ("f1@0.005", "F1@0.005", 3), ("ause", "AUSE", 3), ("psnr", "PSNR", 2))
 
 
+def _speed(r: dict[str, Any]) -> str:
+    """Training seconds per iteration (comparable also for an entry whose fit was resumed part-way)."""
+    v = (r.get("fit") or {}).get("s_per_it")
+    return "—" if v is None else f"{v:.2f}"
+
+
 def table_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]], list[str], list[list[str]]]:
     """(headers, rows) of the main table and of the N_mc sweep, as strings."""
     from ..report.markdown import fmt
 
-    heads = ["scene", "preset", *[c[1] for c in COLUMNS], "fit s"]
+    heads = ["scene", "preset", *[c[1] for c in COLUMNS], "s/it"]
     main, sweep = [], []
     for r in report["entries"]:
         m = r.get("metrics")
@@ -232,7 +239,7 @@ def table_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]], list
             why = "not run" if r.get("missing") else f"failed: {r.get('error', '')[:60]}"
             row = [r["scene"], r["preset"], *["—"] * len(COLUMNS), why]
         else:
-            row = [r["scene"], r["preset"], *[fmt(m.get(k), d) for k, _, d in COLUMNS], f"{r['timings_s']['fit']:.0f}"]
+            row = [r["scene"], r["preset"], *[fmt(m.get(k), d) for k, _, d in COLUMNS], _speed(r)]
         if r.get("group") != "nmc":
             main.append(row)
         if r.get("preset") == "neudonatello" and (r.get("group") == "nmc" or r.get("n_mc") in report["settings"]["nmc"]):
@@ -271,7 +278,7 @@ def markdown_section(report: dict[str, Any], label: str = "") -> str:
              f"- Command: `{report['command']}`",
              f"- Settings: `{s['profile']}` profile, {s['iters_effective']} iterations per entry, mesh res {s['res']}, "
              f"scenes {', '.join(s['scenes'])}; distances in normalised units; "
-             + ("tables rebuilt from the finished entries cached in OUT/results (`--cached`; `fit s`: each entry's own fit)."
+             + ("tables rebuilt from the finished entries cached in OUT/results (`--cached`; `s/it`: each entry's own training speed)."
                 if s.get("cached_only") else f"wall time {report['wall_s'] / 60:.1f} min."),
              "- Acc / Comp / Chamfer: mean distances (lower is better); P / R / F1 at the threshold (higher is better); "
              "AUSE: area between the uncertainty and oracle sparsification curves (lower is better; — when the preset has no uncertainty).",
