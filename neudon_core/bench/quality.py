@@ -218,7 +218,8 @@ def ladder_comparison(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 COLUMNS = (("accuracy", "Acc", 4), ("completeness", "Comp", 4), ("chamfer", "Chamfer", 4), ("precision@0.01", "P@0.01", 3),
            ("recall@0.01", "R@0.01", 3), ("f1@0.01", "F1@0.01", 3), ("precision@0.005", "P@0.005", 3),
-           ("recall@0.005", "R@0.005", 3), ("f1@0.005", "F1@0.005", 3), ("ause", "AUSE", 3), ("psnr", "PSNR", 2))
+           ("recall@0.005", "R@0.005", 3), ("f1@0.005", "F1@0.005", 3), ("ause", "AUSE", 3), ("ause_random", "AUSE rnd", 3),
+           ("psnr", "PSNR", 2))
 
 
 def _speed(r: dict[str, Any]) -> str:
@@ -281,7 +282,7 @@ def markdown_section(report: dict[str, Any], label: str = "") -> str:
              + ("tables rebuilt from the finished entries cached in OUT/results (`--cached`; `s/it`: each entry's own training speed)."
                 if s.get("cached_only") else f"wall time {report['wall_s'] / 60:.1f} min."),
              "- Acc / Comp / Chamfer: mean distances (lower is better); P / R / F1 at the threshold (higher is better); "
-             "AUSE: area between the uncertainty and oracle sparsification curves (lower is better; — when the preset has no uncertainty).",
+             "AUSE: area between the uncertainty and oracle sparsification curves (lower is better; — when the preset has no uncertainty); AUSE rnd: the same for a random order (an uncertainty that ranks the error at all is below it).",
              "", md_table(heads, main, 2)]
     if sweep:
         lines += ["", "N_mc sweep (`neudonatello`, Monte Carlo draws per sample point):", "", md_table(sheads, sweep, 2)]
