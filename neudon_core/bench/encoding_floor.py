@@ -65,10 +65,6 @@ if hc.AVAILABLE:
                 mom[r, F + f] += np.float32(1e-9)
 
 
-def available() -> bool:
-    return hc.AVAILABLE
-
-
 def floor_phases(grid, x, repeats: int, warmup: int, timer) -> dict[str, list[float]]:
     """Times of the bare gather / scatter / row pass for the batch x on `grid` (CPU float32 table)."""
     meta = grid._kernel_meta()
