@@ -29,6 +29,12 @@ from neudon_core.fields import hashgrid_cpu
 from neudon_core.fields.hashgrid_sparse import sum_rows
 
 
+def _increasing(rows: Tensor) -> bool:
+    if hashgrid_cpu.AVAILABLE and rows.device.type == "cpu" and rows.dtype == torch.long:
+        return hashgrid_cpu.increasing(rows)
+    return bool((rows[1:] > rows[:-1]).all())
+
+
 def _rows_and_values(grad: Tensor) -> tuple[Tensor, Tensor]:
     """(distinct row ids, summed values) of a sparse gradient with one sparse dimension."""
     if grad.sparse_dim() != 1:
@@ -37,7 +43,7 @@ def _rows_and_values(grad: Tensor) -> tuple[Tensor, Tensor]:
     if grad.is_coalesced():
         return rows, values
     # autograd's gradient accumulator drops the coalesced flag; strictly increasing rows are coalesced anyway
-    if rows.numel() < 2 or bool((rows[1:] > rows[:-1]).all()):
+    if rows.numel() < 2 or _increasing(rows):
         return rows, values
     return sum_rows(rows, values)
 

@@ -127,6 +127,10 @@ class HashGrid(nn.Module):
             self._meta = hashgrid_cpu.LevelMeta(self)
         return self._meta
 
+    def _keep_for_backward(self) -> bool:
+        """Whether the kernels must keep corner rows and weights: a table gradient can be asked for."""
+        return torch.is_grad_enabled() and self.table.requires_grad
+
     @property
     def sparse(self) -> bool:
         return self.impl == "fast"
@@ -246,7 +250,7 @@ class HashGrid(nn.Module):
             return x.new_zeros((x.shape[0], self.out_dim))
         if self.impl == "fast":
             if self.use_kernels and hashgrid_cpu.usable(x, self.table):
-                return hashgrid_cpu.KernelEncode.apply(x, self.table, self)
+                return hashgrid_cpu.KernelEncode.apply(x, self.table, self, self._keep_for_backward())
             idx, w = self._fast_weights(x, with_dw=False)
             feats = interpolate(self.table, w, idx)[:, :, 0]  # (La, N, F)
             return self._pad(feats.transpose(0, 1))
@@ -270,7 +274,7 @@ class HashGrid(nn.Module):
             return x.new_zeros((N, self.out_dim)), x.new_zeros((N, self.out_dim, 3))
         if self.impl == "fast":
             if self.use_kernels and hashgrid_cpu.usable(x, self.table):
-                return hashgrid_cpu.KernelEncodeJac.apply(x, self.table, self)
+                return hashgrid_cpu.KernelEncodeJac.apply(x, self.table, self, self._keep_for_backward())
             idx, w = self._fast_weights(x, with_dw=True)
             out = interpolate(self.table, w, idx).permute(1, 0, 3, 2)  # (N, La, F, 4)
             return self._pad(out[..., 0]), self._pad(out[..., 1:])

@@ -2,10 +2,14 @@
 
 Why: in plain torch on a CPU the fast path's floor is bookkeeping, not arithmetic: sorting every level's
 corner rows to coalesce the table gradient, and gathering / scattering the touched rows of the parameter
-and both moments for the optimiser (issue 2: 2x over the dense reference, 10x wanted). Compiled loops
-remove both: the backward scatter-adds into a persistent accumulator and marks the rows it touched (levels
-own disjoint rows, so threads split by level and never race), a scan of the marks yields the sorted,
-distinct rows, and the optimiser updates those rows in place in one pass over parameter and moments.
+and both moments for the optimiser (issue 2). Compiled loops remove both:
+- forward: one pass computes every (level, point, corner) row and weight (vectorised integer maths), a
+  second gathers; the rows and weights are kept for the backward, which so never repeats the maths;
+- backward: the touched rows become a bitset (levels own disjoint rows and words, so threads split by
+  level and never race); each corner's slot in the compact, row-sorted gradient is a rank in that bitset,
+  so gradients are summed straight into the coalesced output, with no table-sized accumulator;
+- step: the optimiser updates those rows in place in one pass over parameter and moments.
+Per-step arrays come from a `BufferPool` (no fresh page faults per step).
 
 Scope: points that do not need an input gradient (ray samples, numerical-gradient taps). Anything that
 needs d/dx or double backward takes the differentiable torch path in `hashgrid_sparse`. The index and
@@ -21,9 +25,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from neudon_core.fields.buffers import BufferPool
+
 try:  # numba is a dependency; the torch path stays correct without it
     import numba
-    from numba import njit, prange
+    from numba import njit, prange, types
+    from llvmlite import ir
+    from numba.extending import intrinsic
 
     AVAILABLE = os.environ.get("NEUDON_CPU_KERNELS", "1") != "0"
     if "NUMBA_THREADING_LAYER" not in os.environ:  # OpenMP (torch ships it) before TBB: no version warning
@@ -32,6 +40,8 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
 
 P1, P2 = 2654435761, 805459861
+_AHEAD = 4  # gather: prefetch the corner rows of the point this many ahead (measured 3..24: 3-6 best)
+_AHEAD_ROWS = 16  # optimiser step: prefetch the row this many ahead (4, 16, 32, 64: 16 and up equal)
 
 if AVAILABLE:
 
@@ -78,52 +88,6 @@ if AVAILABLE:
         s = r + 1
         return cx + cy * s + cz * s * s + offset
 
-    @njit(cache=True, parallel=True)
-    def _forward(x, table, res, offsets, hashed, mask, bound, n_active, chunk, out):
-        N = x.shape[0]
-        F = table.shape[1]
-        n_chunks = (N + chunk - 1) // chunk
-        for ch in prange(n_chunks):
-            acc = np.zeros(F, dtype=np.float32)
-            lo = ch * chunk
-            hi = min(N, lo + chunk)
-            for lvl in range(n_active):  # level-major inside a chunk: one level's rows stay in cache
-                r = res[lvl]
-                h = hashed[lvl]
-                off = offsets[lvl]
-                for n in range(lo, hi):
-                    x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
-                    for f in range(F):
-                        acc[f] = 0.0
-                    for c in range(8):
-                        bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
-                        w = wz * wy * wx
-                        row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
-                        for f in range(F):
-                            acc[f] += w * table[row, f]
-                    for f in range(F):
-                        out[n, lvl * F + f] = acc[f]
-
-    @njit(cache=True, parallel=True)
-    def _backward(x, grad, res, offsets, hashed, mask, bound, level_order, F, gbuf, flags):
-        N = x.shape[0]
-        for i in prange(level_order.shape[0]):  # levels own disjoint rows: no two threads write one row
-            lvl = level_order[i]
-            r = res[lvl]
-            h = hashed[lvl]
-            off = offsets[lvl]
-            for n in range(N):
-                x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
-                for c in range(8):
-                    bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
-                    w = wz * wy * wx
-                    row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
-                    flags[row] = 1
-                    for f in range(F):
-                        gbuf[row, f] += w * grad[n, lvl * F + f]
-
-    # The Jacobian variants below are separate kernels on purpose: one kernel with a with_jac flag measured
-    # ~7 % slower training steps on the cpu profile (neudon bench step, 2 cores).
     @njit(cache=True, inline="always")
     def _slope(xv, bound, r):
         """d pos / d x along one axis: res / (2 bound) inside the box, 0 where the input was clamped."""
@@ -131,89 +95,224 @@ if AVAILABLE:
             return np.float32(r) * (np.float32(0.5) / bound)
         return np.float32(0.0)
 
+    @intrinsic
+    def _popcount(typingctx, v):
+        """Set bits of a uint64 (LLVM's ctpop: one instruction where the CPU has it)."""
+        if v != types.uint64:
+            return None
+
+        def codegen(context, builder, signature, args):
+            fn = builder.module.declare_intrinsic("llvm.ctpop", [args[0].type])
+            return builder.call(fn, args)
+
+        return types.uint64(types.uint64), codegen
+
+    @intrinsic
+    def _prefetch_row(typingctx, arr, i):
+        """Hint the CPU to fetch row i of a C-contiguous 2-D array (llvm.prefetch): random rows known ahead
+        of time are otherwise fetched one dependent miss at a time."""
+        if not (isinstance(arr, types.Array) and arr.ndim == 2 and isinstance(i, types.Integer)):
+            return None
+
+        def codegen(context, builder, signature, args):
+            a = context.make_array(signature.args[0])(context, builder, args[0])
+            row = context.cast(builder, args[1], signature.args[1], types.intp)
+            offset = builder.mul(row, builder.extract_value(a.strides, 0))
+            i8p = ir.IntType(8).as_pointer()
+            addr = builder.inttoptr(builder.add(builder.ptrtoint(a.data, ir.IntType(64)), offset), i8p)
+            i32 = ir.IntType(32)
+            fn = builder.module.declare_intrinsic("llvm.prefetch", fnty=ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]))
+            builder.call(fn, [addr, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])  # read, keep, data
+            return context.get_dummy_value()
+
+        return types.none(arr, i), codegen
+
+    # -- forward: corner rows and weights in one vectorisable pass, then the gather ------------------------
+    # (one fused loop that hashes and gathers per point measured 4x slower: the gather's loads stall the
+    # index maths; split, the index pass runs at ~1 ns per corner and the gather near the memory floor)
     @njit(cache=True, parallel=True)
-    def _forward_jac(x, table, res, offsets, hashed, mask, bound, n_active, chunk, out, jac):
-        N = x.shape[0]
-        F = table.shape[1]
-        n_chunks = (N + chunk - 1) // chunk
-        for ch in prange(n_chunks):
-            acc = np.zeros((F, 4), dtype=np.float32)
-            lo = ch * chunk
-            hi = min(N, lo + chunk)
+    def _rows_weights(x, res, offsets, hashed, mask, bound, n_active, rows, w):
+        for n in prange(x.shape[0]):
             for lvl in range(n_active):
                 r = res[lvl]
-                h = hashed[lvl]
-                off = offsets[lvl]
-                for n in range(lo, hi):
-                    x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
-                    sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
-                    acc[:, :] = 0.0
-                    for c in range(8):
-                        bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
-                        w = wz * wy * wx
-                        dwx, dwy, dwz = _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz)
-                        row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
-                        for f in range(F):
-                            t = table[row, f]
-                            acc[f, 0] += w * t
-                            acc[f, 1] += dwx * t
-                            acc[f, 2] += dwy * t
-                            acc[f, 3] += dwz * t
-                    for f in range(F):
-                        out[n, lvl * F + f] = acc[f, 0]
-                        jac[n, lvl * F + f, 0] = acc[f, 1]
-                        jac[n, lvl * F + f, 1] = acc[f, 2]
-                        jac[n, lvl * F + f, 2] = acc[f, 3]
+                x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
+                for c in range(8):
+                    bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
+                    w[lvl, n, c] = wz * wy * wx
+                    rows[lvl, n, c] = _corner_row(x0 + bx, y0 + by, z0 + bz, r, hashed[lvl], mask, offsets[lvl])
 
     @njit(cache=True, parallel=True)
-    def _backward_jac(x, grad, gjac, res, offsets, hashed, mask, bound, level_order, F, gbuf, flags):
-        N = x.shape[0]
-        for i in prange(level_order.shape[0]):
-            lvl = level_order[i]
-            r = res[lvl]
-            h = hashed[lvl]
-            off = offsets[lvl]
-            for n in range(N):
+    def _rows_weights_jac(x, res, offsets, hashed, mask, bound, n_active, rows, w):
+        """As `_rows_weights`, with w[..., 1:4] = d weight / d x (the spatial Jacobian's weights)."""
+        for n in prange(x.shape[0]):
+            for lvl in range(n_active):
+                r = res[lvl]
                 x0, y0, z0, fx, fy, fz = _cell(x, n, bound, r)
                 sx, sy, sz = _slope(x[n, 0], bound, r), _slope(x[n, 1], bound, r), _slope(x[n, 2], bound, r)
                 for c in range(8):
                     bx, by, bz, wx, wy, wz = _corner(c, fx, fy, fz)
-                    w = wz * wy * wx
                     dwx, dwy, dwz = _dweights(bx, by, bz, wx, wy, wz, sx, sy, sz)
-                    row = _corner_row(x0 + bx, y0 + by, z0 + bz, r, h, mask, off)
-                    flags[row] = 1
+                    w[lvl, n, c, 0] = wz * wy * wx
+                    w[lvl, n, c, 1] = dwx
+                    w[lvl, n, c, 2] = dwy
+                    w[lvl, n, c, 3] = dwz
+                    rows[lvl, n, c] = _corner_row(x0 + bx, y0 + by, z0 + bz, r, hashed[lvl], mask, offsets[lvl])
+
+    @njit(cache=True, parallel=True)
+    def _gather(rows, w, table, chunk, out):
+        La, N, _ = rows.shape
+        F = table.shape[1]
+        for ch in prange((N + chunk - 1) // chunk):
+            hi = min(N, ch * chunk + chunk)
+            for lvl in range(La):  # level-major inside a chunk: one level's rows stay in cache
+                for n in range(ch * chunk, hi):
+                    if n + _AHEAD < hi:
+                        for c in range(8):
+                            _prefetch_row(table, rows[lvl, n + _AHEAD, c])
+                    for f in range(F):
+                        s = np.float32(0.0)
+                        for c in range(8):
+                            s += w[lvl, n, c] * table[rows[lvl, n, c], f]
+                        out[n, lvl * F + f] = s
+
+    @njit(cache=True, parallel=True)
+    def _gather_jac(rows, w, table, chunk, out, jac):
+        La, N, _ = rows.shape
+        F = table.shape[1]
+        for ch in prange((N + chunk - 1) // chunk):
+            hi = min(N, ch * chunk + chunk)
+            for lvl in range(La):
+                for n in range(ch * chunk, hi):
+                    if n + _AHEAD < hi:
+                        for c in range(8):
+                            _prefetch_row(table, rows[lvl, n + _AHEAD, c])
+                    for f in range(F):
+                        s0 = s1 = s2 = s3 = np.float32(0.0)
+                        for c in range(8):
+                            t = table[rows[lvl, n, c], f]
+                            s0 += w[lvl, n, c, 0] * t
+                            s1 += w[lvl, n, c, 1] * t
+                            s2 += w[lvl, n, c, 2] * t
+                            s3 += w[lvl, n, c, 3] * t
+                        j = lvl * F + f
+                        out[n, j] = s0
+                        jac[n, j, 0] = s1
+                        jac[n, j, 1] = s2
+                        jac[n, j, 2] = s3
+
+    # -- backward: the touched rows as a bitset, the gradient summed straight into its compact rows --------
+    # Each level owns its rows and its bitset words, so threads split by level and never race. The bitset
+    # (1 bit per table row, ~1 MB at the paper size) stays in cache; a corner's slot in the compact output
+    # is the count of set bits below it (a per-word prefix plus one popcount), so there is no table-sized
+    # accumulator to scatter into, compact, and clear.
+    @njit(cache=True, parallel=True)
+    def _mark_rank(rows, level_order, offsets, word_off, n_words, bits, counts):
+        """Set the bit of every corner row; bits[k, 1] = set bits of the level before word k; counts per level."""
+        N = rows.shape[1]
+        for i in prange(level_order.shape[0]):
+            lvl = level_order[i]
+            off = offsets[lvl]
+            wo = word_off[lvl]
+            for n in range(N):
+                for c in range(8):
+                    local = np.int64(rows[lvl, n, c]) - off
+                    bits[wo + (local >> 6), 0] |= np.uint64(1) << np.uint64(local & 63)
+            s = np.uint64(0)
+            for k in range(wo, wo + n_words[lvl]):
+                bits[k, 1] = s
+                s += _popcount(bits[k, 0])
+            counts[lvl] = np.int64(s)
+
+    @njit(cache=True, inline="always")
+    def _emit(bits, off, wo, nw, b0, rows_out):
+        """The level's touched rows, ascending, into rows_out[b0:]; returns the end of the level's slots."""
+        k = b0
+        for wi in range(nw):
+            word = bits[wo + wi, 0]
+            while word != np.uint64(0):
+                low = word & (~word + np.uint64(1))
+                rows_out[k] = off + wi * 64 + np.int64(_popcount(low - np.uint64(1)))
+                k += 1
+                word ^= low
+        return k
+
+    @njit(cache=True, inline="always")
+    def _slot(bits, row, off, wo, b0):
+        local = np.int64(row) - off
+        k = wo + (local >> 6)
+        below = bits[k, 0] & ((np.uint64(1) << np.uint64(local & 63)) - np.uint64(1))
+        return b0 + np.int64(bits[k, 1]) + np.int64(_popcount(below))
+
+    @njit(cache=True, inline="always")
+    def _first_touch(seen, q):
+        """Whether slot q (relative to its level) is written for the first time; marks it written."""
+        word = seen[q >> 6]
+        bit = np.uint64(1) << np.uint64(q & 63)
+        seen[q >> 6] = word | bit
+        return (word & bit) == np.uint64(0)
+
+    # The output rows are not zeroed beforehand: a slot's first contribution is stored, later ones added
+    # (a cache-resident bit per slot says which). Zeroing ~70 MB first and adding measured 1.6x slower.
+    @njit(cache=True, parallel=True)
+    def _scatter(rows, w, grad, level_order, offsets, word_off, n_words, bits, base, rows_out, vals):
+        N = rows.shape[1]
+        F = vals.shape[1]
+        for i in prange(level_order.shape[0]):
+            lvl = level_order[i]
+            off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
+            end = _emit(bits, off, wo, n_words[lvl], b0, rows_out)
+            seen = np.zeros((end - b0 + 63) // 64, dtype=np.uint64)
+            for n in range(N):
+                for c in range(8):
+                    k = _slot(bits, rows[lvl, n, c], off, wo, b0)
+                    first = _first_touch(seen, k - b0)
+                    wc = w[lvl, n, c]
+                    for f in range(F):
+                        v = wc * grad[n, lvl * F + f]
+                        old = vals[k, f]
+                        vals[k, f] = v if first else old + v
+            for k in range(wo, wo + n_words[lvl]):
+                bits[k, 0] = 0
+
+    @njit(cache=True, parallel=True)
+    def _scatter_jac(rows, w, grad, gjac, level_order, offsets, word_off, n_words, bits, base, rows_out, vals):
+        N = rows.shape[1]
+        F = vals.shape[1]
+        for i in prange(level_order.shape[0]):
+            lvl = level_order[i]
+            off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
+            end = _emit(bits, off, wo, n_words[lvl], b0, rows_out)
+            seen = np.zeros((end - b0 + 63) // 64, dtype=np.uint64)
+            for n in range(N):
+                for c in range(8):
+                    k = _slot(bits, rows[lvl, n, c], off, wo, b0)
+                    first = _first_touch(seen, k - b0)
+                    w0, w1, w2, w3 = w[lvl, n, c, 0], w[lvl, n, c, 1], w[lvl, n, c, 2], w[lvl, n, c, 3]
                     for f in range(F):
                         j = lvl * F + f
-                        gbuf[row, f] += w * grad[n, j] + dwx * gjac[n, j, 0] + dwy * gjac[n, j, 1] + dwz * gjac[n, j, 2]
+                        v = w0 * grad[n, j] + w1 * gjac[n, j, 0] + w2 * gjac[n, j, 1] + w3 * gjac[n, j, 2]
+                        old = vals[k, f]
+                        vals[k, f] = v if first else old + v
+            for k in range(wo, wo + n_words[lvl]):
+                bits[k, 0] = 0
 
     @njit(cache=True, parallel=True)
-    def _count(flags, starts, ends, counts):
-        for i in prange(starts.shape[0]):
-            k = 0
-            for row in range(starts[i], ends[i]):
-                k += flags[row]
-            counts[i] = k
-
-    @njit(cache=True, parallel=True)
-    def _compact(flags, gbuf, starts, ends, out_start, rows_out, vals_out):
-        """Touched rows in ascending order with their sums; clears the accumulator behind itself."""
-        F = gbuf.shape[1]
-        for i in prange(starts.shape[0]):
-            k = out_start[i]
-            for row in range(starts[i], ends[i]):
-                if flags[row]:
-                    rows_out[k] = row
-                    for f in range(F):
-                        vals_out[k, f] = gbuf[row, f]
-                        gbuf[row, f] = 0.0
-                    flags[row] = 0
-                    k += 1
+    def _increasing(r):
+        bad = 0
+        for i in prange(1, r.shape[0]):
+            if r[i] <= r[i - 1]:
+                bad += 1
+        return bad == 0
 
     @njit(cache=True, parallel=True)
     def _adamw_rows(p, mom, rows, g, decay, one_m_b1, beta2, one_m_b2, eps, step_size, bc2_sqrt):
         """Decoupled AdamW on rows `rows` of p (moments side by side in `mom`), float32 like torch's."""
         F = p.shape[1]
-        for i in prange(rows.shape[0]):
+        R = rows.shape[0]
+        for i in prange(R):
+            if i + _AHEAD_ROWS < R:
+                _prefetch_row(p, rows[i + _AHEAD_ROWS])
+                _prefetch_row(mom, rows[i + _AHEAD_ROWS])
             r = rows[i]
             for f in range(F):
                 gv = g[i, f]
@@ -251,8 +350,12 @@ def _level_order(n: int) -> np.ndarray:
     return np.asarray(order, dtype=np.int64)
 
 
+_NO_GRAD_CHUNK = 16384  # points per pass when nothing is kept for a backward (mesh extraction): bounded scratch
+_GATHER_CHUNK = 512  # points per level-major block of the gather (measured best of 256..8192 at the paper size)
+
+
 class LevelMeta:
-    """Per-level constants of a HashGrid as numpy arrays, plus its gradient accumulator and marks."""
+    """Per-level constants of a HashGrid as numpy arrays, the touched-row bitset and the buffer pool."""
 
     def __init__(self, grid) -> None:
         self.res = np.asarray(grid.resolutions, dtype=np.int64)
@@ -261,59 +364,77 @@ class LevelMeta:
         self.hashed = np.asarray(grid.hashed, dtype=np.bool_)
         self.mask = np.int64(2**grid.cfg.log2_table - 1)
         self.bound = np.float32(grid.cfg.bound)
-        self.gbuf: np.ndarray | None = None
-        self.flags: np.ndarray | None = None
-
-    def scratch(self, rows: int, F: int) -> tuple[np.ndarray, np.ndarray]:
-        if self.gbuf is None or self.gbuf.shape != (rows, F):
-            self.gbuf = np.zeros((rows, F), dtype=np.float32)
-            self.flags = np.zeros(rows, dtype=np.uint8)
-        return self.gbuf, self.flags
+        self.n_words = (self.sizes + 63) // 64  # each level's bits start on a word of their own
+        self.word_off = np.concatenate([[0], np.cumsum(self.n_words)[:-1]]).astype(np.int64)
+        self.bits = np.zeros((int(self.n_words.sum()), 2), dtype=np.uint64)  # (marks, set bits before the word)
+        self.index_dtype = torch.int32 if int(self.sizes.sum()) < 2**31 else torch.int64
+        self.pool = BufferPool()
 
 
-def forward(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: int) -> Tensor:
-    xc = x.detach().contiguous()
-    out = torch.zeros((x.shape[0], out_dim), dtype=torch.float32)
-    _forward(xc.numpy(), table.detach().numpy(), meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound,
-             n_active, 2048, out.numpy())
-    return out
+def encode(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: int, keep: bool, jac: bool = False):
+    """(features, Jacobian or None, corner rows, weights): rows (La, N, 8) and weights (La, N, 8[, 4]) are
+    returned (for the backward) when `keep`; otherwise points go through in bounded chunks and both are None."""
+    xn = x.detach().contiguous().numpy()
+    tab = table.detach().numpy()
+    N, F = xn.shape[0], tab.shape[1]
+    K = (4,) if jac else ()
+    new = meta.pool.take if keep else torch.empty  # (no-grad callers such as mesh extraction may keep outputs)
+    out = new((N, out_dim), dtype=torch.float32)
+    jt = new((N, out_dim, 3), dtype=torch.float32) if jac else None
+    if n_active * F < out_dim:  # coarse-to-fine: masked levels read as zeros
+        out[:, n_active * F :] = 0
+        if jt is not None:
+            jt[:, n_active * F :] = 0
+    chunk = max(1, N if keep else min(N, _NO_GRAD_CHUNK))
+    rows = meta.pool.take((n_active * chunk * 8,), meta.index_dtype)
+    w = meta.pool.take((n_active * chunk * 8 * (4 if jac else 1),), torch.float32)
+    rn, wn, on = rows.numpy(), w.numpy(), out.numpy()
+    for lo in range(0, N, chunk):
+        n = min(chunk, N - lo)
+        r = rn[: n_active * n * 8].reshape(n_active, n, 8)
+        ww = wn[: r.size * (4 if jac else 1)].reshape(n_active, n, 8, *K)
+        args = (xn[lo : lo + n], meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound, n_active, r, ww)
+        if jac:
+            _rows_weights_jac(*args)
+            _gather_jac(r, ww, tab, _GATHER_CHUNK, on[lo : lo + n], jt.numpy()[lo : lo + n])
+        else:
+            _rows_weights(*args)
+            _gather(r, ww, tab, _GATHER_CHUNK, on[lo : lo + n])
+    if not keep:
+        return out, jt, None, None
+    return out, jt, rows.view(n_active, N, 8), w.view(n_active, N, 8, *K)
 
 
-def forward_jac(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: int) -> tuple[Tensor, Tensor]:
-    xc = x.detach().contiguous()
-    out = torch.zeros((x.shape[0], out_dim), dtype=torch.float32)
-    jac = torch.zeros((x.shape[0], out_dim, 3), dtype=torch.float32)
-    _forward_jac(xc.numpy(), table.detach().numpy(), meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound,
-                 n_active, 1024, out.numpy(), jac.numpy())
-    return out, jac
+def increasing(rows: Tensor) -> bool:
+    """Whether a 1-D int64 CPU tensor is strictly increasing (a coalesced gradient's rows), in one pass."""
+    return rows.numel() < 2 or bool(_increasing(rows.contiguous().numpy()))
 
 
-def table_grad(meta: LevelMeta, x: Tensor, grad: Tensor, n_active: int, rows: int, F: int,
+def table_grad(meta: LevelMeta, rows: Tensor, w: Tensor, grad: Tensor, F: int,
                grad_jac: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """(distinct rows ascending, their summed gradients) of the table for output gradients `grad` (and of
-    the spatial Jacobian, `grad_jac`, for `forward_with_jacobian`)."""
-    gbuf, flags = meta.scratch(rows, F)
-    order = _level_order(n_active)
-    xn, gn = x.detach().contiguous().numpy(), grad.detach().contiguous().numpy()
-    if grad_jac is None:
-        _backward(xn, gn, meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound, order, F, gbuf, flags)
-    else:
-        _backward_jac(xn, gn, grad_jac.detach().contiguous().numpy(), meta.res, meta.offsets, meta.hashed,
-                      meta.mask, meta.bound, order, F, gbuf, flags)
-    starts = meta.offsets[:n_active][order]
-    ends = starts + meta.sizes[:n_active][order]
-    counts = np.zeros(order.shape[0], dtype=np.int64)
-    _count(flags, starts, ends, counts)
-    # outputs ordered by level (= by row), each level written by the thread that scans it
-    by_level = np.argsort(starts)
-    out_start_sorted = np.concatenate([[0], np.cumsum(counts[by_level])[:-1]]).astype(np.int64)
-    out_start = np.empty_like(out_start_sorted)
-    out_start[by_level] = out_start_sorted
-    total = int(counts.sum())
-    rows_out = torch.empty(total, dtype=torch.long)
-    vals_out = torch.empty((total, F), dtype=torch.float32)
-    _compact(flags, gbuf, starts, ends, out_start, rows_out.numpy(), vals_out.numpy())
-    return rows_out, vals_out
+    the spatial Jacobian, `grad_jac`), from the corner rows and weights `encode` kept."""
+    La = rows.shape[0]
+    order = _level_order(La)
+    rn, wn = rows.numpy(), w.numpy()
+    counts = np.zeros(La, dtype=np.int64)
+    bits = meta.bits
+    try:
+        _mark_rank(rn, order, meta.offsets, meta.word_off, meta.n_words, bits, counts)
+        base = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)  # levels own ascending row ranges
+        total = int(counts.sum())
+        rows_out = meta.pool.take((total,), torch.long)
+        vals = meta.pool.take((total, F), torch.float32)
+        gn = grad.detach().contiguous().numpy()
+        common = (order, meta.offsets, meta.word_off, meta.n_words, bits, base, rows_out.numpy(), vals.numpy())
+        if grad_jac is None:
+            _scatter(rn, wn, gn, *common)
+        else:
+            _scatter_jac(rn, wn, gn, grad_jac.detach().contiguous().numpy(), *common)
+    except BaseException:  # never leave marks behind for the next backward (e.g. Ctrl-C between kernels)
+        bits[:, 0] = 0
+        raise
+    return rows_out, vals
 
 
 def adamw_rows(p: Tensor, moments: Tensor, rows: Tensor, g: Tensor, hyper, bc) -> bool:
@@ -334,41 +455,45 @@ def _sparse_table_grad(ctx, grad: Tensor, grad_jac: Tensor | None) -> Tensor | N
     """The table's coalesced sparse gradient for a KernelEncode / KernelEncodeJac backward."""
     from neudon_core.fields.hashgrid_sparse import sparse_rows
 
-    (x,) = ctx.saved_tensors
-    grid = ctx.grid
-    if not ctx.needs_input_grad[1] or grid.n_active == 0:
+    if not ctx.needs_input_grad[1] or not ctx.saved_tensors:
         return None
-    table = grid.table
-    rows, vals = table_grad(grid._kernel_meta(), x, grad, grid.n_active, table.shape[0], table.shape[1], grad_jac)
-    return sparse_rows(rows, vals, table.shape[0])
+    rows, w = ctx.saved_tensors
+    n_rows, F = ctx.table_shape
+    rows_out, vals = table_grad(ctx.grid._kernel_meta(), rows, w, grad, F, grad_jac)
+    return sparse_rows(rows_out, vals, n_rows)
 
 
 class KernelEncode(torch.autograd.Function):
-    """Hash-grid features of points that need no input gradient; sparse, coalesced table gradient."""
+    """Hash-grid features of points that need no input gradient; sparse, coalesced table gradient.
+    `keep`: a table gradient will be wanted, so keep the corner rows and weights for the backward."""
 
     @staticmethod
-    def forward(ctx, x: Tensor, table: Tensor, grid) -> Tensor:
-        ctx.save_for_backward(x)
-        ctx.grid = grid
-        return forward(grid._kernel_meta(), x, table, grid.n_active, grid.out_dim)
+    def forward(ctx, x: Tensor, table: Tensor, grid, keep: bool) -> Tensor:
+        out, _, rows, w = encode(grid._kernel_meta(), x, table, grid.n_active, grid.out_dim, keep)
+        if keep:
+            ctx.save_for_backward(rows, w)
+        ctx.grid, ctx.table_shape = grid, tuple(table.shape)
+        return out
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        return None, _sparse_table_grad(ctx, grad, None), None
+        return None, _sparse_table_grad(ctx, grad, None), None, None
 
 
 class KernelEncodeJac(torch.autograd.Function):
     """Features and their spatial Jacobian (treated as data w.r.t. x, as the torch path); sparse table gradient."""
 
     @staticmethod
-    def forward(ctx, x: Tensor, table: Tensor, grid) -> tuple[Tensor, Tensor]:
-        ctx.save_for_backward(x)
-        ctx.grid = grid
-        return forward_jac(grid._kernel_meta(), x, table, grid.n_active, grid.out_dim)
+    def forward(ctx, x: Tensor, table: Tensor, grid, keep: bool) -> tuple[Tensor, Tensor]:
+        out, jac, rows, w = encode(grid._kernel_meta(), x, table, grid.n_active, grid.out_dim, keep, jac=True)
+        if keep:
+            ctx.save_for_backward(rows, w)
+        ctx.grid, ctx.table_shape = grid, tuple(table.shape)
+        return out, jac
 
     @staticmethod
     def backward(ctx, grad: Tensor, grad_jac: Tensor):
-        return None, _sparse_table_grad(ctx, grad, grad_jac), None
+        return None, _sparse_table_grad(ctx, grad, grad_jac), None, None
 
 
 def threads() -> int:
