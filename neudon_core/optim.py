@@ -30,7 +30,7 @@ from neudon_core.fields.hashgrid_sparse import sum_rows
 
 
 def _increasing(rows: Tensor) -> bool:
-    if hashgrid_cpu.AVAILABLE and rows.device.type == "cpu" and rows.dtype == torch.long:
+    if rows.device.type == "cpu" and rows.dtype == torch.long and hashgrid_cpu.ready():
         return hashgrid_cpu.increasing(rows)
     return bool((rows[1:] > rows[:-1]).all())
 

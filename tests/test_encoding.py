@@ -221,20 +221,17 @@ def test_bench_case_runs_and_reports_phases():
 
 @pytest.mark.skipif(not hashgrid_cpu.AVAILABLE, reason="numba CPU kernels unavailable")
 def test_bench_floor_touches_the_rows_the_grid_uses():
-    """The floor case must move the same rows as a real step, or its 'max speed-up' means nothing."""
-    import numpy as np
-
-    from neudon_core.bench import encoding_floor
+    """The floor case moves the rows the kernels compute, and those are the torch path's rows, or its 'max
+    speed-up' means nothing."""
     from neudon_core.bench.encoding import ray_points, run_case
 
     grid = HashGrid(SMALL, "fast")
     x = ray_points(480, torch.device("cpu"))
-    meta = grid._kernel_meta()
-    rows = np.empty((grid.n_active, 480, 8), dtype=np.int64)
-    encoding_floor._corner_rows(x.numpy(), meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound,
-                                grid.n_active, rows)
-    idx, _ = grid._fast_weights(x, with_dw=False)
-    assert np.array_equal(rows, idx.numpy())
+    with torch.no_grad():
+        _, _, rows, w = hashgrid_cpu.encode(grid._kernel_meta(), x, grid.table, grid.n_active, grid.out_dim, keep=True)
+    idx, w_torch = grid._fast_weights(x, with_dw=False)
+    assert torch.equal(rows.long(), idx)
+    assert rel(w, w_torch[..., 0]) < 1e-7
     r = run_case("cpu", "floor", 480, repeats=1, warmup=0, device_name="cpu")
     assert r.impl == "floor" and r.forward_s > 0 and r.backward_s > 0 and r.step_s > 0
 
@@ -313,3 +310,69 @@ def test_cpu_jacobian_kernel_matches_the_torch_path():
     for name in ("torch", "ref"):
         for k in range(3):
             assert rel(out["kernel"][k], out[name][k]) < 1e-5, (name, k)
+
+
+@needs_kernels
+def test_pooled_buffers_never_overwrite_a_gradient_or_output_still_held():
+    """Per-step arrays are reused, but a gradient the caller keeps (accumulation, logging) must stay intact."""
+    fast, ref = pair()
+    w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(6))
+    xa, xb = random_points(2000), ray_points(40, 48)
+    ya = fast(xa)
+    (ya @ w).sin().sum().backward()
+    kept, kept_copy, ya_copy = fast.table.grad, fast.table.grad.clone(), ya.detach().clone()
+    fast.table.grad = None
+    for _ in range(3):  # more steps than the pool needs to recycle everything that is free
+        fast.table.grad = None
+        (fast(xb) @ w).sin().sum().backward()
+    assert torch.equal(kept._values(), kept_copy._values()) and torch.equal(kept._indices(), kept_copy._indices())
+    assert torch.equal(ya.detach(), ya_copy)
+    # accumulation over two backward passes without zeroing equals the reference's
+    for m in (fast, ref):
+        m.table.grad = None
+        for x in (xa, xb):
+            (m(x) @ w).sin().sum().backward()
+    assert rel(fast.table.grad, ref.table.grad) < 1e-5
+
+
+@needs_kernels
+def test_kernel_outputs_take_in_place_ops_and_no_grad_chunks_match(monkeypatch):
+    fast, _ = pair()
+    x = random_points(1000)
+    y = fast(x)
+    y.mul_(2.0)  # an output built from a pooled buffer is not a no-grad view: in-place works
+    monkeypatch.setattr(hashgrid_cpu, "_NO_GRAD_CHUNK", 96)  # many chunks, a ragged last one
+    with torch.no_grad():
+        chunked = fast(x)
+        chunked_y, chunked_j = fast.forward_with_jacobian(x)
+    y_keep, j_keep = fast.forward_with_jacobian(x)
+    assert torch.equal(chunked * 2.0, y.detach())
+    assert torch.equal(chunked_y, y_keep.detach()) and torch.equal(chunked_j, j_keep.detach())
+
+
+@needs_kernels
+def test_a_failed_backward_leaves_no_touched_row_marks(monkeypatch):
+    fast, ref = pair()
+    x = random_points(500)
+    w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(7))
+
+    def boom(*args):
+        raise KeyboardInterrupt
+
+    real = hashgrid_cpu._scatter
+    monkeypatch.setattr(hashgrid_cpu, "_scatter", boom)
+    with pytest.raises(KeyboardInterrupt):
+        (fast(x) @ w).sin().sum().backward()
+    assert not fast._kernel_meta().bits[:, 0].any()
+    monkeypatch.setattr(hashgrid_cpu, "_scatter", real)
+    fast.table.grad = None
+    for m in (fast, ref):
+        (m(x) @ w).sin().sum().backward()
+    assert rel(fast.table.grad, ref.table.grad) < 1e-5
+
+
+@needs_kernels
+def test_increasing_check_matches_torch():
+    for rows in ([], [3], [1, 2, 5], [1, 1, 2], [4, 2], list(range(0, 10**5, 3)) + [7]):
+        t = torch.tensor(rows, dtype=torch.long)
+        assert hashgrid_cpu.increasing(t) == bool(t.numel() < 2 or (t[1:] > t[:-1]).all()), rows

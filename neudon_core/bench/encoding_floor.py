@@ -1,11 +1,12 @@
 """The memory-traffic floor of one hash-grid step on a CPU, for `neudon bench encoding`.
 
 Why: issue 2 asks for a 10x speed-up over the dense reference at the paper size. Whether that is reachable
-on a given machine depends on how long it takes merely to move the bytes one batch touches, whatever the
-code does. This times that traffic alone, with the batch's corner rows computed beforehand (untimed):
+on a given machine depends on how long it takes merely to move the bytes one batch touches in the fast
+path's layout, whatever the code computes. This times that traffic alone, with the batch's corner rows and
+their slots in the compact gradient computed beforehand (untimed):
 - gather: read the 8 corner rows of every (point, level) and add them up (the forward without weights);
-- scatter: add a constant into the 8 corner rows of every (point, level) of a persistent accumulator (the
-  backward without weights, marks or compaction);
+- scatter: add a constant into the compact gradient row of every (point, level, corner) (the backward
+  without weights, touched-row marks or ranks);
 - rows: read and write parameter and both moments of each distinct touched row once (the lazy step
   without its arithmetic).
 Threads split the work as the real kernels do (point chunks for the gather, levels for the scatter).
@@ -14,28 +15,25 @@ Threads split the work as the real kernels do (point chunks for the gather, leve
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from neudon_core.fields import hashgrid_cpu as hc
 
 if hc.AVAILABLE:
     from numba import njit, prange
 
-    @njit(cache=True, parallel=True)
-    def _corner_rows(x, res, offsets, hashed, mask, bound, n_active, rows):
-        for n in prange(x.shape[0]):
-            for lvl in range(n_active):
-                x0, y0, z0, fx, fy, fz = hc._cell(x, n, bound, res[lvl])
-                for c in range(8):
-                    rows[lvl, n, c] = hc._corner_row(x0 + (c & 1), y0 + ((c >> 1) & 1), z0 + ((c >> 2) & 1),
-                                                     res[lvl], hashed[lvl], mask, offsets[lvl])
-
+    # the same loop orders and prefetch distances as the real kernels, minus their arithmetic
     @njit(cache=True, parallel=True)
     def _gather(rows, table, chunk, out):
         L, N, _ = rows.shape
         F = table.shape[1]
         for ch in prange((N + chunk - 1) // chunk):
+            hi = min(N, ch * chunk + chunk)
             for lvl in range(L):
-                for n in range(ch * chunk, min(N, ch * chunk + chunk)):
+                for n in range(ch * chunk, hi):
+                    if n + hc._AHEAD < hi:
+                        for c in range(8):
+                            hc._prefetch_row(table, rows[lvl, n + hc._AHEAD, c])
                     for f in range(F):
                         s = np.float32(0.0)
                         for c in range(8):
@@ -43,21 +41,28 @@ if hc.AVAILABLE:
                         out[n, lvl * F + f] = s
 
     @njit(cache=True, parallel=True)
-    def _scatter(rows, level_order, gbuf):
-        L, N, _ = rows.shape
-        F = gbuf.shape[1]
+    def _scatter(slots, level_order, vals):
+        L, N, _ = slots.shape
+        F = vals.shape[1]
         for i in prange(level_order.shape[0]):
             lvl = level_order[i]
             for n in range(N):
+                if n + hc._AHEAD < N:
+                    for c in range(8):
+                        hc._prefetch_row(vals, slots[lvl, n + hc._AHEAD, c])
                 for c in range(8):
-                    r = rows[lvl, n, c]
+                    k = slots[lvl, n, c]
                     for f in range(F):
-                        gbuf[r, f] += np.float32(1.0)
+                        vals[k, f] += np.float32(1.0)
 
     @njit(cache=True, parallel=True)
     def _touch_rows(p, mom, distinct):
         F = p.shape[1]
-        for i in prange(distinct.shape[0]):
+        R = distinct.shape[0]
+        for i in prange(R):
+            if i + hc._AHEAD_ROWS < R:
+                hc._prefetch_row(p, distinct[i + hc._AHEAD_ROWS])
+                hc._prefetch_row(mom, distinct[i + hc._AHEAD_ROWS])
             r = distinct[i]
             for f in range(F):
                 p[r, f] += np.float32(1e-9)
@@ -69,20 +74,21 @@ def floor_phases(grid, x, repeats: int, warmup: int, timer) -> dict[str, list[fl
     """Times of the bare gather / scatter / row pass for the batch x on `grid` (CPU float32 table)."""
     meta = grid._kernel_meta()
     La = grid.n_active
-    xn = x.detach().contiguous().numpy()
-    rows = np.empty((La, xn.shape[0], 8), dtype=np.int64)
-    _corner_rows(xn, meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound, La, rows)
+    with torch.no_grad():
+        _, _, rows_t, _ = hc.encode(meta, x, grid.table, La, grid.out_dim, keep=True)  # the kernels' own rows
+    rows = rows_t.numpy().copy()
     table = grid.table.detach().numpy()
     F = table.shape[1]
-    distinct = np.unique(rows)
-    out = np.zeros((xn.shape[0], grid.out_dim), dtype=np.float32)
-    gbuf = np.zeros_like(table)
+    distinct = np.unique(rows).astype(np.int64)
+    slots = np.searchsorted(distinct, rows).astype(rows.dtype)  # each corner's row in the compact gradient
+    out = np.zeros((rows.shape[1], grid.out_dim), dtype=np.float32)
+    vals = np.zeros((distinct.shape[0], F), dtype=np.float32)
     p = table.copy()
     mom = np.zeros((table.shape[0], 2 * F), dtype=np.float32)
     order = hc._level_order(La)
     phases = {
-        "forward": lambda: _gather(rows, table, 2048, out),
-        "backward": lambda: _scatter(rows, order, gbuf),
+        "forward": lambda: _gather(rows, table, hc._GATHER_CHUNK, out),
+        "backward": lambda: _scatter(slots, order, vals),
         "step": lambda: _touch_rows(p, mom, distinct),
     }
     times: dict[str, list[float]] = {k: [] for k in phases}

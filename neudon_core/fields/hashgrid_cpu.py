@@ -20,6 +20,7 @@ same corners. Kernels compile once and are cached on disk (numba `cache=True`).
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 import torch
@@ -40,7 +41,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
 
 P1, P2 = 2654435761, 805459861
-_AHEAD = 4  # gather: prefetch the corner rows of the point this many ahead (measured 3..24: 3-6 best)
+_AHEAD = 4  # gather / backward: prefetch the corner rows of the point this many ahead (3..24 tried: 3-6 best)
 _AHEAD_ROWS = 16  # optimiser step: prefetch the row this many ahead (4, 16, 32, 64: 16 and up equal)
 
 if AVAILABLE:
@@ -243,16 +244,6 @@ if AVAILABLE:
         below = bits[k, 0] & ((np.uint64(1) << np.uint64(local & 63)) - np.uint64(1))
         return b0 + np.int64(bits[k, 1]) + np.int64(_popcount(below))
 
-    @njit(cache=True, inline="always")
-    def _first_touch(seen, q):
-        """Whether slot q (relative to its level) is written for the first time; marks it written."""
-        word = seen[q >> 6]
-        bit = np.uint64(1) << np.uint64(q & 63)
-        seen[q >> 6] = word | bit
-        return (word & bit) == np.uint64(0)
-
-    # The output rows are not zeroed beforehand: a slot's first contribution is stored, later ones added
-    # (a cache-resident bit per slot says which). Zeroing ~70 MB first and adding measured 1.6x slower.
     @njit(cache=True, parallel=True)
     def _scatter(rows, w, grad, level_order, offsets, word_off, n_words, bits, base, rows_out, vals):
         N = rows.shape[1]
@@ -261,16 +252,16 @@ if AVAILABLE:
             lvl = level_order[i]
             off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
             end = _emit(bits, off, wo, n_words[lvl], b0, rows_out)
-            seen = np.zeros((end - b0 + 63) // 64, dtype=np.uint64)
+            vals[b0:end] = 0.0
             for n in range(N):
+                if n + _AHEAD < N:
+                    for c in range(8):
+                        _prefetch_row(vals, _slot(bits, rows[lvl, n + _AHEAD, c], off, wo, b0))
                 for c in range(8):
                     k = _slot(bits, rows[lvl, n, c], off, wo, b0)
-                    first = _first_touch(seen, k - b0)
                     wc = w[lvl, n, c]
                     for f in range(F):
-                        v = wc * grad[n, lvl * F + f]
-                        old = vals[k, f]
-                        vals[k, f] = v if first else old + v
+                        vals[k, f] += wc * grad[n, lvl * F + f]
             for k in range(wo, wo + n_words[lvl]):
                 bits[k, 0] = 0
 
@@ -282,17 +273,17 @@ if AVAILABLE:
             lvl = level_order[i]
             off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
             end = _emit(bits, off, wo, n_words[lvl], b0, rows_out)
-            seen = np.zeros((end - b0 + 63) // 64, dtype=np.uint64)
+            vals[b0:end] = 0.0
             for n in range(N):
+                if n + _AHEAD < N:
+                    for c in range(8):
+                        _prefetch_row(vals, _slot(bits, rows[lvl, n + _AHEAD, c], off, wo, b0))
                 for c in range(8):
                     k = _slot(bits, rows[lvl, n, c], off, wo, b0)
-                    first = _first_touch(seen, k - b0)
                     w0, w1, w2, w3 = w[lvl, n, c, 0], w[lvl, n, c, 1], w[lvl, n, c, 2], w[lvl, n, c, 3]
                     for f in range(F):
                         j = lvl * F + f
-                        v = w0 * grad[n, j] + w1 * gjac[n, j, 0] + w2 * gjac[n, j, 1] + w3 * gjac[n, j, 2]
-                        old = vals[k, f]
-                        vals[k, f] = v if first else old + v
+                        vals[k, f] += w0 * grad[n, j] + w1 * gjac[n, j, 0] + w2 * gjac[n, j, 1] + w3 * gjac[n, j, 2]
             for k in range(wo, wo + n_words[lvl]):
                 bits[k, 0] = 0
 
@@ -326,10 +317,35 @@ if AVAILABLE:
                 mom[r, F + f] = v
 
 
+    @njit(cache=True)
+    def _probe(a, b):
+        _prefetch_row(a, 1)
+        return _popcount(b[0])
+
+
+_ready: bool | None = None
+
+
+def ready() -> bool:
+    """Whether the kernels compile here: the LLVM intrinsics they use (ctpop, prefetch) are checked once, and
+    a numba / llvmlite that rejects them switches to the torch path with a warning instead of failing."""
+    global _ready, AVAILABLE
+    if not AVAILABLE:  # (tests and `bench encoding` switch the kernels off through AVAILABLE)
+        return False
+    if _ready is None:
+        try:
+            _ready = int(_probe(np.zeros((2, 2), np.float32), np.full(1, 7, np.uint64))) == 3
+        except Exception as e:  # pragma: no cover - depends on the installed numba / llvmlite
+            warnings.warn(f"neudon: hash-grid CPU kernels disabled, numba could not build them ({e})")
+            _ready = False
+        AVAILABLE = _ready
+    return _ready
+
+
 def usable(x: Tensor, table: Tensor) -> bool:
     """The kernels run for float32 CPU tensors whose input needs no gradient."""
     return (
-        AVAILABLE
+        ready()
         and x.device.type == "cpu"
         and table.device.type == "cpu"
         and table.dtype == torch.float32
@@ -439,7 +455,7 @@ def table_grad(meta: LevelMeta, rows: Tensor, w: Tensor, grad: Tensor, F: int,
 
 def adamw_rows(p: Tensor, moments: Tensor, rows: Tensor, g: Tensor, hyper, bc) -> bool:
     """In-place AdamW of `rows`; False (nothing done) where the kernel does not apply."""
-    if not (AVAILABLE and p.device.type == "cpu" and p.dtype == torch.float32 and g.dtype == torch.float32
+    if not (ready() and p.device.type == "cpu" and p.dtype == torch.float32 and g.dtype == torch.float32
             and p.is_contiguous() and moments.is_contiguous()):
         return False
     lr, beta1, beta2, eps, wd = hyper
