@@ -376,3 +376,12 @@ def test_increasing_check_matches_torch():
     for rows in ([], [3], [1, 2, 5], [1, 1, 2], [4, 2], list(range(0, 10**5, 3)) + [7]):
         t = torch.tensor(rows, dtype=torch.long)
         assert hashgrid_cpu.increasing(t) == bool(t.numel() < 2 or (t[1:] > t[:-1]).all()), rows
+
+
+@needs_kernels
+def test_kernels_take_an_empty_batch():
+    fast, _ = pair()
+    x = torch.zeros(0, 3)
+    y, jac = fast.forward_with_jacobian(x)
+    (fast(x).sum() + y.sum() + jac.sum()).backward()
+    assert y.shape == (0, fast.out_dim) and jac.shape == (0, fast.out_dim, 3) and fast.table.grad._nnz() == 0

@@ -393,7 +393,7 @@ def encode(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: in
     xn = x.detach().contiguous().numpy()
     tab = table.detach().numpy()
     N, F = xn.shape[0], tab.shape[1]
-    K = (4,) if jac else ()
+    k = 4 if jac else 1  # weights per corner: trilinear, plus d / dx, dy, dz for the Jacobian
     new = meta.pool.take if keep else torch.empty  # (no-grad callers such as mesh extraction may keep outputs)
     out = new((N, out_dim), dtype=torch.float32)
     jt = new((N, out_dim, 3), dtype=torch.float32) if jac else None
@@ -403,12 +403,13 @@ def encode(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: in
             jt[:, n_active * F :] = 0
     chunk = max(1, N if keep else min(N, _NO_GRAD_CHUNK))
     rows = meta.pool.take((n_active * chunk * 8,), meta.index_dtype)
-    w = meta.pool.take((n_active * chunk * 8 * (4 if jac else 1),), torch.float32)
+    w = meta.pool.take((n_active * chunk * 8 * k,), torch.float32)
     rn, wn, on = rows.numpy(), w.numpy(), out.numpy()
+    w_shape = (8, 4) if jac else (8,)
     for lo in range(0, N, chunk):
         n = min(chunk, N - lo)
         r = rn[: n_active * n * 8].reshape(n_active, n, 8)
-        ww = wn[: r.size * (4 if jac else 1)].reshape(n_active, n, 8, *K)
+        ww = wn[: r.size * k].reshape(n_active, n, *w_shape)
         args = (xn[lo : lo + n], meta.res, meta.offsets, meta.hashed, meta.mask, meta.bound, n_active, r, ww)
         if jac:
             _rows_weights_jac(*args)
@@ -418,7 +419,7 @@ def encode(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: in
             _gather(r, ww, tab, _GATHER_CHUNK, on[lo : lo + n])
     if not keep:
         return out, jt, None, None
-    return out, jt, rows.view(n_active, N, 8), w.view(n_active, N, 8, *K)
+    return out, jt, rows[: n_active * N * 8].view(n_active, N, 8), w[: n_active * N * 8 * k].view(n_active, N, *w_shape)
 
 
 def increasing(rows: Tensor) -> bool:
