@@ -272,7 +272,7 @@ def test_cpu_kernels_match_the_torch_path_and_the_reference(points, active):
     for name in ("torch", "ref"):
         assert rel(out["kernel"][0], out[name][0]) < 1e-6, name
         assert rel(out["kernel"][1], out[name][1]) < 1e-5, name
-    # the accumulator is cleared behind itself: a second identical backward gives the same gradient
+    # the touched-row marks are cleared behind themselves: a second identical backward gives the same gradient
     fast.use_kernels, fast.table.grad = True, None
     (fast(x) @ w).sin().sum().backward()
     assert rel(fast.table.grad, out["kernel"][1]) < 1e-7
