@@ -31,9 +31,7 @@ if hc.AVAILABLE:
             hi = min(N, ch * chunk + chunk)
             for lvl in range(L):
                 for n in range(ch * chunk, hi):
-                    if n + hc._AHEAD < hi:
-                        for c in range(8):
-                            hc._prefetch_row(table, rows[lvl, n + hc._AHEAD, c])
+                    hc._prefetch_corners(table, rows, lvl, n, hi)
                     for f in range(F):
                         s = np.float32(0.0)
                         for c in range(8):
@@ -47,9 +45,7 @@ if hc.AVAILABLE:
         for i in prange(level_order.shape[0]):
             lvl = level_order[i]
             for n in range(N):
-                if n + hc._AHEAD < N:
-                    for c in range(8):
-                        hc._prefetch_row(vals, slots[lvl, n + hc._AHEAD, c])
+                hc._prefetch_corners(vals, slots, lvl, n, N)
                 for c in range(8):
                     k = slots[lvl, n, c]
                     for f in range(F):

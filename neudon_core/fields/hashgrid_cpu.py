@@ -128,6 +128,13 @@ if AVAILABLE:
 
         return types.none(arr, i), codegen
 
+    @njit(cache=True, inline="always")
+    def _prefetch_corners(arr, idx, lvl, n, end):
+        """Prefetch the rows arr[idx[lvl, n + _AHEAD, c]] of the 8 corners of the point _AHEAD ahead."""
+        if n + _AHEAD < end:
+            for c in range(8):
+                _prefetch_row(arr, idx[lvl, n + _AHEAD, c])
+
     # -- forward: corner rows and weights in one vectorisable pass, then the gather ------------------------
     # (one fused loop that hashes and gathers per point measured 4x slower: the gather's loads stall the
     # index maths; split, the index pass runs at ~1 ns per corner and the gather near the memory floor)
@@ -167,9 +174,7 @@ if AVAILABLE:
             hi = min(N, ch * chunk + chunk)
             for lvl in range(La):  # level-major inside a chunk: one level's rows stay in cache
                 for n in range(ch * chunk, hi):
-                    if n + _AHEAD < hi:
-                        for c in range(8):
-                            _prefetch_row(table, rows[lvl, n + _AHEAD, c])
+                    _prefetch_corners(table, rows, lvl, n, hi)
                     for f in range(F):
                         s = np.float32(0.0)
                         for c in range(8):
@@ -184,9 +189,7 @@ if AVAILABLE:
             hi = min(N, ch * chunk + chunk)
             for lvl in range(La):
                 for n in range(ch * chunk, hi):
-                    if n + _AHEAD < hi:
-                        for c in range(8):
-                            _prefetch_row(table, rows[lvl, n + _AHEAD, c])
+                    _prefetch_corners(table, rows, lvl, n, hi)
                     for f in range(F):
                         s0 = s1 = s2 = s3 = np.float32(0.0)
                         for c in range(8):
@@ -244,6 +247,12 @@ if AVAILABLE:
         below = bits[k, 0] & ((np.uint64(1) << np.uint64(local & 63)) - np.uint64(1))
         return b0 + np.int64(bits[k, 1]) + np.int64(_popcount(below))
 
+    @njit(cache=True, inline="always")
+    def _begin_level(bits, off, wo, nw, b0, rows_out, vals):
+        """The level's output rows listed (ascending) and its value rows zeroed, before the adds."""
+        end = _emit(bits, off, wo, nw, b0, rows_out)
+        vals[b0:end] = 0.0
+
     @njit(cache=True, parallel=True)
     def _scatter(rows, w, grad, level_order, offsets, word_off, n_words, bits, base, rows_out, vals):
         N = rows.shape[1]
@@ -251,8 +260,7 @@ if AVAILABLE:
         for i in prange(level_order.shape[0]):
             lvl = level_order[i]
             off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
-            end = _emit(bits, off, wo, n_words[lvl], b0, rows_out)
-            vals[b0:end] = 0.0
+            _begin_level(bits, off, wo, n_words[lvl], b0, rows_out, vals)
             for n in range(N):
                 if n + _AHEAD < N:
                     for c in range(8):
@@ -262,8 +270,7 @@ if AVAILABLE:
                     wc = w[lvl, n, c]
                     for f in range(F):
                         vals[k, f] += wc * grad[n, lvl * F + f]
-            for k in range(wo, wo + n_words[lvl]):
-                bits[k, 0] = 0
+            bits[wo : wo + n_words[lvl], 0] = 0  # marks cleared behind the level
 
     @njit(cache=True, parallel=True)
     def _scatter_jac(rows, w, grad, gjac, level_order, offsets, word_off, n_words, bits, base, rows_out, vals):
@@ -272,8 +279,7 @@ if AVAILABLE:
         for i in prange(level_order.shape[0]):
             lvl = level_order[i]
             off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
-            end = _emit(bits, off, wo, n_words[lvl], b0, rows_out)
-            vals[b0:end] = 0.0
+            _begin_level(bits, off, wo, n_words[lvl], b0, rows_out, vals)
             for n in range(N):
                 if n + _AHEAD < N:
                     for c in range(8):
@@ -284,8 +290,7 @@ if AVAILABLE:
                     for f in range(F):
                         j = lvl * F + f
                         vals[k, f] += w0 * grad[n, j] + w1 * gjac[n, j, 0] + w2 * gjac[n, j, 1] + w3 * gjac[n, j, 2]
-            for k in range(wo, wo + n_words[lvl]):
-                bits[k, 0] = 0
+            bits[wo : wo + n_words[lvl], 0] = 0  # marks cleared behind the level
 
     @njit(cache=True, parallel=True)
     def _increasing(r):
