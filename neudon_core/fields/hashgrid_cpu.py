@@ -248,6 +248,13 @@ if AVAILABLE:
         return b0 + np.int64(bits[k, 1]) + np.int64(_popcount(below))
 
     @njit(cache=True, inline="always")
+    def _prefetch_slots(vals, bits, rows, lvl, n, end, off, wo, b0):
+        """Prefetch the output rows of the 8 corners of the point _AHEAD ahead."""
+        if n + _AHEAD < end:
+            for c in range(8):
+                _prefetch_row(vals, _slot(bits, rows[lvl, n + _AHEAD, c], off, wo, b0))
+
+    @njit(cache=True, inline="always")
     def _begin_level(bits, off, wo, nw, b0, rows_out, vals):
         """The level's output rows listed (ascending) and its value rows zeroed, before the adds."""
         end = _emit(bits, off, wo, nw, b0, rows_out)
@@ -262,9 +269,7 @@ if AVAILABLE:
             off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
             _begin_level(bits, off, wo, n_words[lvl], b0, rows_out, vals)
             for n in range(N):
-                if n + _AHEAD < N:
-                    for c in range(8):
-                        _prefetch_row(vals, _slot(bits, rows[lvl, n + _AHEAD, c], off, wo, b0))
+                _prefetch_slots(vals, bits, rows, lvl, n, N, off, wo, b0)
                 for c in range(8):
                     k = _slot(bits, rows[lvl, n, c], off, wo, b0)
                     wc = w[lvl, n, c]
@@ -272,6 +277,8 @@ if AVAILABLE:
                         vals[k, f] += wc * grad[n, lvl * F + f]
             bits[wo : wo + n_words[lvl], 0] = 0  # marks cleared behind the level
 
+    # A kernel of its own rather than a flag of `_scatter` (as `_gather_jac`, `_rows_weights_jac`): the
+    # weights have another rank, and the plain backward stays free of the Jacobian's loads.
     @njit(cache=True, parallel=True)
     def _scatter_jac(rows, w, grad, gjac, level_order, offsets, word_off, n_words, bits, base, rows_out, vals):
         N = rows.shape[1]
@@ -281,9 +288,7 @@ if AVAILABLE:
             off, wo, b0 = offsets[lvl], word_off[lvl], base[lvl]
             _begin_level(bits, off, wo, n_words[lvl], b0, rows_out, vals)
             for n in range(N):
-                if n + _AHEAD < N:
-                    for c in range(8):
-                        _prefetch_row(vals, _slot(bits, rows[lvl, n + _AHEAD, c], off, wo, b0))
+                _prefetch_slots(vals, bits, rows, lvl, n, N, off, wo, b0)
                 for c in range(8):
                     k = _slot(bits, rows[lvl, n, c], off, wo, b0)
                     w0, w1, w2, w3 = w[lvl, n, c, 0], w[lvl, n, c, 1], w[lvl, n, c, 2], w[lvl, n, c, 3]
