@@ -28,7 +28,7 @@ def _alias(buf: Tensor, shape: tuple[int, ...]) -> Tensor:
 
 
 class BufferPool:
-    """A few flat tensors, handed out as views of the asked shape when no one else holds them."""
+    """A few flat tensors, handed out (as tensors of the asked shape on their storage) when no one else holds them."""
 
     def __init__(self, max_buffers: int = 16, headroom: float = 1.25, max_bytes: int = 512 << 20) -> None:
         self.max_buffers = max_buffers
@@ -42,18 +42,15 @@ class BufferPool:
         too_big = numel * torch.empty((), dtype=dtype).element_size() > self.max_bytes
         if _use_count is None or too_big:  # (no way to tell whether a buffer is free: never reuse)
             return torch.empty(shape, dtype=dtype)
-        fits = [i for i, (b, idle) in enumerate(self._bufs) if b.dtype == dtype and b.numel() >= numel and _refs(b) <= idle]
+        free = [i for i, (b, idle) in enumerate(self._bufs) if _refs(b) <= idle]
+        fits = [i for i in free if self._bufs[i][0].dtype == dtype and self._bufs[i][0].numel() >= numel]
         if fits:
             i = min(fits, key=lambda j: self._bufs[j][0].numel())
             return _alias(self._bufs[i][0], shape)
         if len(self._bufs) >= self.max_buffers:
-            free = [i for i, (b, idle) in enumerate(self._bufs) if _refs(b) <= idle]
             if not free:  # everything is in use: an ordinary, unpooled tensor
                 return torch.empty(shape, dtype=dtype)
             del self._bufs[min(free, key=lambda j: self._bufs[j][0].numel())]
         buf = torch.empty(max(1, int(numel * self.headroom)), dtype=dtype)
         self._bufs.append((buf, _refs(buf)))
         return _alias(buf, shape)
-
-    def clear(self) -> None:
-        self._bufs.clear()
