@@ -28,3 +28,22 @@ def test_cpu_profile_fits_the_synthetic_object(tmp_path):
     assert r.status == "done"
     assert q.mean_abs_pct_radius < 0.5
     assert r.psnr_test is not None and r.psnr_test >= 30.0
+
+
+@pytest.mark.slow
+def test_cpu_profile_fits_the_unmasked_object(tmp_path):
+    """Issue 15, acceptance 1: the demo object without masks, the default fit (no --set): >= 28 dB held out,
+    F1@0.01 >= 0.95, within 15 minutes on 2 cores."""
+    from neudon_core.demo.pipeline import fit_mesh_eval
+
+    t0 = time.perf_counter()
+    scene = tmp_path / "scene"
+    generate_scene(scene, "object", progress=False, masks=False)
+    cfg = resolve_config("neudonatello", "cpu")
+    e = fit_mesh_eval(scene, tmp_path / "run", cfg, res=512, device="cpu", progress=False)
+    wall = time.perf_counter() - t0
+    print(f"\nunmasked object: {e.fit['step']} its, {e.fit['s_per_it']:.3f} s/it, wall {wall:.0f} s, held-out PSNR "
+          f"{e.metrics['psnr']:.2f} dB, F1@0.01 {e.metrics['f1@0.01']:.3f}, Chamfer {e.metrics['chamfer']:.4f}")
+    assert e.metrics["psnr"] >= 28.0
+    assert e.metrics["f1@0.01"] >= 0.95
+    assert wall < 15 * 60

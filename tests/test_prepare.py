@@ -15,7 +15,8 @@ from test_readers_util import ring_cameras, run_cli, write_images
 
 
 def _one_clean_line(code: int, err: str, needle: str) -> None:
-    lines = [ln for ln in err.strip().splitlines() if ln.strip() and "━" not in ln]  # progress bars aside
+    # progress bars aside (a bar drawn before its first step has no bar characters, only its "eta" column)
+    lines = [ln for ln in err.strip().splitlines() if ln.strip() and "━" not in ln and " eta " not in ln]
     assert code == 2, err
     assert len(lines) == 1, err
     assert "Traceback" not in err and needle in lines[0], err

@@ -72,3 +72,24 @@ def test_normalization_object_and_indoor():
     assert np.abs(n.to_normalized(np.vstack([pts * 10, o]))).max() <= 1.0
     with pytest.raises(InputError, match="unknown scene kind"):
         compute_normalization("cave", cams, pts)
+
+
+def test_object_normalization_keeps_cameras_outside_a_one_sided_capture():
+    """A forward-facing capture of a wall-mounted object (fox): the axes meet at the wall, the sparse points
+    run from the wall to the cameras; the sphere must hold the object and stay clear of every camera."""
+    from neudon_core.scene.synthetic import look_at
+
+    rng = np.random.default_rng(1)
+    cams = []
+    for k in range(12):  # an arc of cameras 3 units in front of a wall at y = 0, looking at the wall
+        a = np.radians(-40 + 80 * k / 11)
+        eye = np.array([3 * np.sin(a), -3 * np.cos(a), 0.3 * np.sin(3 * a)])
+        cams.append(Camera(64, 64, 60.0, 60.0, 32.0, 32.0, look_at(eye, np.array([0.0, 0.0, 0.0]))))
+    wall = np.c_[rng.uniform(-4, 4, 3000), rng.uniform(0, 0.05, 3000), rng.uniform(-4, 4, 3000)]
+    obj = rng.normal(0, 0.25, (800, 3)) + [0.0, -0.5, 0.0]  # the object, in front of the wall
+    stray = np.c_[rng.uniform(-3, 3, 200), rng.uniform(-2.9, -1.5, 200), rng.uniform(-2, 2, 200)]  # near the cameras
+    n = compute_normalization("object", cams, np.vstack([wall, obj, stray]))
+    cam_r = np.linalg.norm(n.to_normalized(np.stack([c.center for c in cams])), axis=1)
+    assert cam_r.min() >= 1.2  # every camera well outside the unit sphere
+    obj_r = np.linalg.norm(n.to_normalized(obj), axis=1)
+    assert np.percentile(obj_r, 90) < 1.0  # the object is inside

@@ -32,9 +32,13 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         explicit = preset is not None or profile is not None or iters is not None or bool(set_)
         cfg = resolve_config(preset or "neudonatello", profile, iters, list(set_)) if (explicit or not resume) else None
 
-        def header(c, step: int, dev: str) -> None:
+        def header(c, step: int, dev: str, info: dict) -> None:
             console.print(f"[bold]fit[/] {scene} -> {run_dir}  preset [cyan]{c.preset}[/]  profile [cyan]{c.profile}[/]  "
                           f"{c.train.iters} iterations from step {step}, {c.train.rays} rays, {dev}", highlight=False)
+            console.print(f"images {info['images']}; background [cyan]{c.render.background}[/]: {info['background']}",
+                          highlight=False)
+            if "masks" in info:
+                console.print(f"masks: {info['masks']}", highlight=False)
 
         res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device, on_start=header)
         t = Table(title=f"neudon fit: {res.status}")
@@ -45,7 +49,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         t.add_column("held-out PSNR", justify="right")
         t.add_column("train PSNR (last batch)", justify="right")
         psnr = "-" if res.psnr_test is None else f"{res.psnr_test:.2f} dB"
+        if res.psnr_mask is not None:
+            psnr += f" ({res.psnr_mask:.2f} in masks)"
         last = res.last.get("psnr")
         t.add_row(str(run_dir), str(res.step), f"{res.s_per_it:.3f}", f"{res.wall_s:.0f} s", psnr,
                   "-" if last is None else f"{last:.2f} dB")
         console.print(t)
+        for w in res.warnings:
+            console.print(f"[yellow]warning:[/] {w}", highlight=False)

@@ -28,6 +28,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         block: str = typer.Option("128", "--block", metavar="INT", help="cells per block edge (a power of two is fastest)"),
         bounds: Optional[str] = typer.Option(None, "--bounds", help="xmin,ymin,zmin,xmax,ymax,zmax in normalised units [default: -1,-1,-1,1,1,1]"),
         keep_largest: bool = typer.Option(False, "--keep-largest", help="keep only the largest connected component"),
+        keep_outside: bool = typer.Option(False, "--keep-outside", help="objects: keep faces outside the unit sphere "
+                                          "(never supervised by any ray; dropped by default)"),
         colors: bool = typer.Option(True, "--colors/--no-colors", help="vertex colours from the colour network"),
         uncertainty: bool = typer.Option(True, "--uncertainty/--no-uncertainty", help="per-vertex SDF variance property"),
         margin: float = typer.Option(2.0, "--margin", help="narrow-band safety factor on the Lipschitz bound (>= 1)"),
@@ -43,6 +45,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             bounds=parse_bounds(bounds),
             keep_largest=keep_largest,
             colors=colors,
+            **({"roi": "box"} if keep_outside else {}),
             uncertainty=uncertainty,
             margin=margin,
         )
@@ -54,6 +57,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 [
                     ("vertices", f"{s['vertices']:,}"),
                     ("faces", f"{s['faces']:,}"),
+                    ("faces outside the unit sphere (dropped)", f"{s.get('faces_outside_roi', 0):,}"),
                     ("SDF samples", f"{s['sdf_samples']:,} ({100 * s['sdf_samples'] / s['dense_samples']:.3f}% of dense)"),
                     ("blocks with surface", f"{s['blocks_with_surface']} / {s['blocks_total']}"),
                     ("time", f"{s['seconds']:.1f} s"),

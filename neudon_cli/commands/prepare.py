@@ -28,6 +28,8 @@ def _summary(scene, rep=None) -> Table:
             t.add_row("sparse points", f"{scene.source['num_points']:,}")
     t.add_row("frames (train / test)", f"{n} ({len(scene.split_indices('train'))} / {len(scene.split_indices('test'))})")
     t.add_row("masks", "yes" if any(f.mask for f in scene.frames) else "no")
+    if scene.background is not None:
+        t.add_row("background model", scene.background)
     c = scene.frames[0].camera
     t.add_row("first camera", f"{c.width}x{c.height}, f {c.fx:.1f} px")
     nz = scene.normalization
@@ -59,11 +61,21 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         matcher: str = typer.Option("auto", "--matcher", help="SfM: exhaustive | sequential | auto."),
         camera_mode: str = typer.Option("auto", "--camera-mode", help="SfM: auto | single | per_image intrinsics."),
         min_registered: float = typer.Option(0.5, "--min-registered", help="SfM: least share of images to register."),
+        no_masks: bool = typer.Option(False, "--no-masks", help="Drop the source's masks (RGBA alpha or mask files): "
+                                      "train as an unmasked capture."),
+        bg_model: Optional[str] = typer.Option(None, "--bg-model", help="Record the background model for fit: none | "
+                                               "constant | nerf++ (default: fit decides from the scene)."),
     ) -> None:
         """Make a scene folder (images/, masks/, scene.json) from photos or from an existing dataset."""
         from neudon_core.scene.readers import ReaderOptions, read_scene
 
-        opts = ReaderOptions(kind=kind, test_every=test_every, background=background, images=images)
+        from neudon_core.errors import ConfigError
+        from neudon_core.scene.model import BACKGROUND_MODELS
+
+        if bg_model is not None and bg_model not in BACKGROUND_MODELS:
+            raise ConfigError(f"--bg-model must be one of {', '.join(BACKGROUND_MODELS)}, got {bg_model!r}")
+        opts = ReaderOptions(kind=kind, test_every=test_every, background=background, images=images,
+                             masks=not no_masks, bg_model=bg_model)
         if from_ is not None:
             scene = read_scene(from_, path, output, opts)
             console.print(_summary(scene))

@@ -33,3 +33,19 @@ class BackgroundField(nn.Module):
         sigma = nn.functional.softplus(h[:, 0] - 1.0)
         rgb = torch.sigmoid(self.rgb(torch.cat([h[:, 1:], frequency_encoding(view_dir, self.dir_freq)], -1)))
         return sigma, rgb
+
+
+class ConstantBackground(nn.Module):
+    """One learned colour behind everything: unmasked captures on a plain backdrop (studio, white render).
+
+    Why not always NeRF++: where the images show one colour around the object, a single colour is the whole
+    truth, costs no samples, and cannot soak up parts of the object the way a free background field can.
+    """
+
+    def __init__(self, init_rgb=(1.0, 1.0, 1.0)):
+        super().__init__()
+        c = torch.as_tensor(init_rgb, dtype=torch.float32).clamp(0.01, 0.99)
+        self.raw = nn.Parameter(torch.log(c / (1 - c)))
+
+    def color(self) -> torch.Tensor:
+        return torch.sigmoid(self.raw)

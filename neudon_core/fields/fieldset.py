@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .background import BackgroundField
+from .background import BackgroundField, ConstantBackground
 from .color import ColorNet
 from .geometry import GeometryNet
 from .encoding import HashGridConfig
@@ -49,12 +49,49 @@ class FieldSet(nn.Module):
         self.color = ColorNet(m.z_dim, n_images, m.color_hidden, m.color_layers, m.appearance_dim, m.dir_freq)
         s0 = cfg.schedule.s_start
         self.scale = ScaleNet(m.z_dim, m.scale_conditioning, init=s0, floor=m.scale_floor)
-        use_bg = cfg.render.background == "nerf++" or (cfg.render.background == "auto" and scene_kind == "outdoor")
-        self.background = (BackgroundField(HashGridConfig(m.bg_levels, 2, m.bg_log2_table, 16, m.bg_finest, 2.0, 1e-4),
-                                           m.bg_hidden, grid_impl=g.impl) if use_bg else None)
+        bg = cfg.render.background
+        if bg == "auto":  # not resolved against a scene (see train.backgrounds): the kind alone decides
+            bg = "nerf++" if scene_kind == "outdoor" else "none"
+        self.background: nn.Module | None = None
+        if bg == "nerf++":
+            self.background = BackgroundField(HashGridConfig(m.bg_levels, 2, m.bg_log2_table, 16, m.bg_finest, 2.0, 1e-4),
+                                              m.bg_hidden, grid_impl=g.impl)
+        elif bg == "constant":
+            self.background = ConstantBackground(tuple(cfg.render.bg_init) or (0.5, 0.5, 0.5))
         self.proposals = nn.ModuleList(
             ProposalField(HashGridConfig(p.n_levels, 2, p.log2_table, 16, fin, 1.0, 1e-4), p.hidden, grid_impl=g.impl)
             for fin in p.finest) if p.enabled else nn.ModuleList()
 
-    def variance(self, x: torch.Tensor, feats: torch.Tensor) -> torch.Tensor | None:
+        from ..train.schedules import s_sched
+
+        self.final_var_cap = variance_cap(m.var_bound, s_sched(cfg, cfg.train.iters))
+
+    def variance(self, x: torch.Tensor, feats: torch.Tensor, cap: float | None = None) -> torch.Tensor | None:
+        """beta_f^2, bounded by `cap` (default: the cap at the end of the run, for meshes)."""
+        raw = self.raw_variance(x, feats)
+        return None if raw is None else bound_variance(raw, self.final_var_cap if cap is None else cap)
+
+    def raw_variance(self, x: torch.Tensor, feats: torch.Tensor) -> torch.Tensor | None:
+        """phi_u's own output, before the bound (the health check watches it run away)."""
         return None if self.uncertainty is None else self.uncertainty(x, feats)
+
+
+def variance_cap(bound: float, s_cap: float) -> float:
+    """The largest beta_f^2: (bound * current scale cap)^2; 0 = unbounded.
+
+    Why: the NLL's optimum is beta_C = |C - C_gt|, and while the colour is still wrong (an unmasked object
+    without a background model, early real captures) the only way to raise beta_C is a larger beta_f, which
+    ran away from 1e-4 to 84 (DTU scan24: 0.002 -> 1.25 in 75 steps). An SDF draw a few density scales wide
+    already spans the whole opacity transition, so variance beyond that carries no information.
+    """
+    return float((bound * s_cap) ** 2) if bound > 0 else 0.0
+
+
+def bound_variance(var: torch.Tensor, cap: float) -> torch.Tensor:
+    """Smooth bound cap * x / sqrt(1 + x^2), x = var / cap: identity for var << cap (relative change x^2 / 2),
+    never above cap, and its gradient (1 + x^2)^-1.5 stays nonzero far past the bound (a hard clamp, or tanh,
+    would park phi_u there with no way back)."""
+    if cap <= 0:
+        return var
+    x = var / cap
+    return cap * x * torch.rsqrt(1.0 + x * x)

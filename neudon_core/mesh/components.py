@@ -25,7 +25,24 @@ def largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
         return vertices, faces
     face_lab = labels[faces[:, 0]]
     best = int(np.argmax(np.bincount(face_lab, minlength=n)))
-    faces = faces[face_lab == best]
+    return keep_faces(vertices, faces, face_lab == best)
+
+
+def inside_unit_sphere(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the faces whose centroid is inside the unit sphere (normalised frame).
+
+    Why: object and outdoor scenes sample rays inside the unit sphere only, so the SDF in the corners of
+    the [-1, 1]^3 box is never supervised and its zero level there is an extrapolation (on `fox`, 28 % of
+    the faces were such sheets)."""
+    if len(faces) == 0:
+        return vertices, faces
+    c = vertices[faces].mean(1)
+    return keep_faces(vertices, faces, (c * c).sum(1) <= 1.0)
+
+
+def keep_faces(vertices: np.ndarray, faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The faces where `keep`, with their vertices re-indexed compactly."""
+    faces = faces[keep]
     used = np.zeros(len(vertices), dtype=bool)
     used[faces.reshape(-1)] = True
     remap = np.cumsum(used) - 1

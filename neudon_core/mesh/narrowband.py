@@ -50,6 +50,7 @@ class MeshConfig:
     colors: bool = True
     uncertainty: bool = True
     keep_largest: bool = False
+    roi: str = "box"  # box: everything in the bounds | sphere: faces inside the unit sphere (objects)
 
     def validate(self) -> None:
         if not isinstance(self.res, (int, np.integer)) or isinstance(self.res, bool) or self.res < 1:
@@ -65,6 +66,8 @@ class MeshConfig:
             raise ConfigError(f"narrow-band margin must be >= 1 (1 is exact for a true SDF), got {self.margin}")
         if self.batch_points < 1:
             raise ConfigError(f"batch_points must be positive, got {self.batch_points}")
+        if self.roi not in ("box", "sphere"):
+            raise ConfigError(f"mesh region of interest must be box or sphere, got {self.roi!r}")
 
 
 @dataclass
@@ -180,6 +183,7 @@ def extract_mesh(
     dense: bool = False,
     coarse_cells: int = 64,
     progress: bool = True,
+    roi: str = "box",
 ) -> MeshResult:
     """Mesh the zero level set of `field.sdf` (any SDFField; SurfaceField for colours / variance)."""
     cfg = MeshConfig(
@@ -193,6 +197,7 @@ def extract_mesh(
         colors=colors,
         uncertainty=uncertainty,
         keep_largest=keep_largest,
+        roi=roi,
     )
     return extract_mesh_config(field, cfg, progress=progress)
 
@@ -338,6 +343,11 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
     vertices = grid.points(verts_idx)
     del verts_idx
 
+    n_before_roi = len(faces)
+    if cfg.roi == "sphere":
+        from .components import inside_unit_sphere
+
+        vertices, faces = inside_unit_sphere(vertices, faces)
     n_before_largest = len(faces)
     if cfg.keep_largest:
         from .components import largest_component
@@ -366,6 +376,7 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         "vertices": int(len(vertices)),
         "faces": int(len(faces)),
         "faces_before_keep_largest": int(n_before_largest),
+        "faces_outside_roi": int(n_before_roi - n_before_largest),
         "seconds": round(t_total, 3),
         "cpu_seconds": round(time.process_time() - cpu0, 3),  # all threads; wall time suffers under contention
         "seconds_coarse": round(t_coarse, 3),

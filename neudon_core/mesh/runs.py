@@ -39,6 +39,8 @@ def mesh_run(
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: output path is a folder, expected a .ply file name")
     field, scene = load_run_field(run_dir, pick_device(device))
+    if "roi" not in mesh_options:  # rays of objects and outdoor foregrounds stay inside the unit sphere
+        mesh_options["roi"] = "box" if getattr(scene, "kind", "object") == "indoor" else "sphere"
     try:
         result = extract_mesh(field, progress=progress, **mesh_options)
     except NoSurfaceError as e:

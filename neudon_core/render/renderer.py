@@ -12,6 +12,7 @@ import torch.nn.functional as F
 
 from .density import alpha_for, alpha_from_density
 from .sampling import interlevel_loss, sample_pdf, uniform_edges
+from ..fields.fieldset import bound_variance
 from .volume import mc_sdf_draws, mc_color_variance, weights_from_alpha
 
 
@@ -33,6 +34,7 @@ class RenderState:
     n_mc: int = 10
     s_learned: bool = False
     num_taps: int = 6  # numerical gradient stencil: 6 (central, paper) or 4 (tetrahedron)
+    var_cap: float = 0.0  # bound on beta_f^2 this step (fields.fieldset.variance_cap); 0 = none
 
 
 def _point_grads(geo, x: torch.Tensor, st: RenderState):
@@ -84,7 +86,8 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
     geo = fields.geometry
     f, z, feats, grad, lap = _point_grads(geo, x, st)
     normal = F.normalize(grad, dim=-1)
-    var = fields.variance(x, feats)
+    var_raw = fields.raw_variance(x, feats)
+    var = None if var_raw is None else bound_variance(var_raw, st.var_cap)
     s_u = fields.scale(z, dirs, var)
     s = s_u if st.s_learned else torch.minimum(s_u, torch.full_like(s_u, st.s_sched))
     ids = None if image_ids is None else image_ids[:, None].expand(R, S).reshape(-1)
@@ -99,7 +102,9 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
 
     # ---- background -----------------------------------------------------------------------------
     bg = None
-    if fields.background is not None:
+    if fields.background is not None and hasattr(fields.background, "color"):
+        bg = fields.background.color().expand(R, 3)
+    elif fields.background is not None:
         disp = torch.linspace(1.0, 1e-3, cfg.render.n_bg + 1, device=o.device, dtype=o.dtype)
         if st.training:
             disp = disp + (torch.rand(R, cfg.render.n_bg + 1, device=o.device) - 0.5) * (1.0 / cfg.render.n_bg) * 0.5
@@ -125,6 +130,7 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
     out["scale_map"] = (w * sR).sum(1)
     if var is not None:
         out["var_map"] = (w * var.reshape(R, S)).sum(1)
+        out["var_raw_mean"] = var_raw.detach().mean()
     # ---- Monte Carlo uncertainty (sec. 3.2) ------------------------------------------------------
     if st.mc and var is not None:
         fn = mc_sdf_draws(fR, var.reshape(R, S), st.n_mc)

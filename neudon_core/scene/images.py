@@ -42,6 +42,16 @@ def image_size(path: Path) -> tuple[int, int]:
     return int(img.shape[1]), int(img.shape[0])
 
 
+def resize_area(img: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area-averaged resize (the right filter for shrinking: each new pixel is the mean of the old ones)."""
+    import cv2
+
+    if img.shape[1] == width and img.shape[0] == height:
+        return img
+    out = cv2.resize(img, (int(width), int(height)), interpolation=cv2.INTER_AREA)
+    return out.reshape(int(height), int(width), *img.shape[2:])
+
+
 def read_rgb(path: Path) -> np.ndarray:
     """RGB float32 in [0,1]; an alpha channel is dropped (use `read_rgba` to keep it)."""
     import cv2

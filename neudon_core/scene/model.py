@@ -24,6 +24,7 @@ FORMAT = "neudon-scene"
 VERSION = 1
 SceneKind = Literal["object", "indoor", "outdoor"]
 KINDS = ("object", "indoor", "outdoor")
+BACKGROUND_MODELS = ("none", "constant", "nerf++")  # what `fit` puts behind the surface (train.backgrounds)
 
 
 @dataclass
@@ -144,6 +145,8 @@ class Scene:
     normalization: Normalization = field(default_factory=Normalization)
     gt_mesh: str | None = None  # relative path, world frame
     source: dict[str, Any] = field(default_factory=dict)  # where it came from (reader, paths, extras)
+    background: str | None = None  # a background model chosen at prepare time; None: fit decides
+    downscale: int = 1  # images are read at 1/downscale of their stored size (never saved: a view of the scene)
 
     # ---- access -------------------------------------------------------------------------------
     @property
@@ -164,19 +167,48 @@ class Scene:
         return [i for i, f in enumerate(self.frames) if f.split == split]
 
     def load_image(self, i: int) -> np.ndarray:
-        """RGB float32 HxWx3 in [0, 1]."""
-        from .images import read_rgb
+        """RGB float32 HxWx3 in [0, 1] (at the camera's size: area-averaged when downscaled)."""
+        from .images import read_rgb, resize_area
 
-        return read_rgb(self.image_path(i))
+        img = read_rgb(self.image_path(i))
+        return img if self.downscale == 1 else resize_area(img, self.frames[i].camera.width, self.frames[i].camera.height)
 
     def load_mask(self, i: int) -> np.ndarray | None:
         """Boolean HxW foreground mask, or None."""
         p = self.mask_path(i)
         if p is None:
             return None
-        from .images import read_mask
+        from .images import read_mask, resize_area
 
-        return read_mask(p)
+        m = read_mask(p)
+        if self.downscale == 1:
+            return m
+        c = self.frames[i].camera
+        return resize_area(m.astype(np.float32), c.width, c.height) > 0.5
+
+    def downscaled(self, factor: int) -> "Scene":
+        """The same scene seen at 1/factor of the image size (intrinsics scaled, pixel centres kept at +0.5).
+
+        Why: training pixels live in memory and each step sees 512 of them; a 12 MP capture on a CPU is
+        ~7 GB and every pixel is visited a handful of times at most, so detail finer than that is never learned.
+        """
+        factor = int(factor)
+        if factor <= 1:
+            return self
+        frames = []
+        for f in self.frames:
+            c = f.camera
+            w, h = max(1, c.width // factor), max(1, c.height // factor)
+            sx, sy = w / c.width, h / c.height
+            cam = Camera(w, h, c.fx * sx, c.fy * sy, c.cx * sx, c.cy * sy, c.c2w.copy())
+            frames.append(Frame(file=f.file, camera=cam, mask=f.mask, split=f.split))
+        return Scene(root=self.root, frames=frames, kind=self.kind, normalization=self.normalization,
+                     gt_mesh=self.gt_mesh, source=self.source, background=self.background,
+                     downscale=self.downscale * factor)
+
+    def has_masks(self, split: str = "train") -> bool:
+        idx = self.split_indices(split)
+        return bool(idx) and all(self.frames[i].mask is not None for i in idx)
 
     def camera_centers(self) -> np.ndarray:
         return np.stack([f.camera.center for f in self.frames])
@@ -190,11 +222,14 @@ class Scene:
             "normalization": self.normalization.to_dict(),
             "gt_mesh": self.gt_mesh,
             "source": self.source,
+            **({"background": self.background} if self.background is not None else {}),
             "frames": [f.to_dict() for f in self.frames],
         }
 
     def save(self) -> Path:
         """Write `scene.json` atomically (validating first, so no broken scene is ever written)."""
+        if self.downscale != 1:
+            raise InputError(f"{self.path}: a downscaled view of a scene is not saved (it would shrink the cameras)")
         validate(self, check_files=True)
         return write_json(self.path, self.to_dict())
 
@@ -222,6 +257,7 @@ class Scene:
                 normalization=Normalization.from_dict(d["normalization"]),
                 gt_mesh=d.get("gt_mesh"),
                 source=d.get("source", {}),
+                background=d.get("background"),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"{sj}: malformed scene ({type(e).__name__}: {e})") from None
@@ -236,6 +272,8 @@ def validate(scene: Scene, check_files: bool = True) -> None:
         raise InputError(f"{sj}: unknown scene kind {scene.kind!r} (expected one of {', '.join(KINDS)})")
     if len(scene.frames) == 0:
         raise InputError(f"{sj}: the scene has no images")
+    if scene.background is not None and scene.background not in BACKGROUND_MODELS:
+        raise InputError(f"{sj}: unknown background {scene.background!r} (expected one of {', '.join(BACKGROUND_MODELS)})")
     n = scene.normalization
     if not (np.all(np.isfinite(n.center)) and np.asarray(n.center).shape == (3,) and np.isfinite(n.scale) and n.scale > 0):
         raise InputError(f"{sj}: normalisation must have a finite 3-vector centre and a positive scale")

@@ -23,6 +23,9 @@ class NormalizeConfig:
     outdoor_percentile: float = 90.0  # foreground extent for outdoor scenes (background stays outside)
     indoor_percentile: float = 1.0  # per-axis robust bounding box: [p, 100 - p] percentiles
     min_points: int = 20  # fewer usable sparse points than this -> estimate from the camera frusta
+    central_frac: float = 0.3  # objects: a point is "central" in a view within this share of the image size of its centre
+    central_share: float = 0.5  # objects: keep points central in at least this share of the best point's views
+    camera_clearance: float = 0.8  # objects: the sphere's radius is at most this share of the nearest camera's distance
 
 
 def optical_axes(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:
@@ -85,9 +88,43 @@ def _orbit_normalization(cameras: Sequence[Camera], points: np.ndarray | None, c
     return Normalization(center=center, scale=_inv(radius * cfg.margin))
 
 
+def central_points(cameras: Sequence[Camera], points: np.ndarray, cfg: NormalizeConfig) -> np.ndarray:
+    """The sparse points most views have near their image centre: what the capture is of.
+
+    Why not the optical axes' focus alone: in a capture that faces one way (a wall-mounted object, a statue
+    against a building) the axes meet behind the object, at or beyond the wall, and a sphere around that
+    point reaches past the nearest cameras (SfM on `fox`: the nearest camera at 0.97 of the radius).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    count = np.zeros(len(p))
+    for c in cameras:
+        uv, z = c.project(p)
+        count += (z > 0) & (np.abs(uv[:, 0] - c.cx) < cfg.central_frac * c.width) & \
+                 (np.abs(uv[:, 1] - c.cy) < cfg.central_frac * c.height)
+    return p[count >= cfg.central_share * count.max()] if count.max() > 0 else p[:0]
+
+
 def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:
-    """The object the cameras orbit (points nearer than the nearest camera) into the unit sphere."""
-    return _orbit_normalization(cameras, points, cfg, "nearest", cfg.object_percentile)
+    """The object the cameras look at into the unit sphere, every camera outside it.
+
+    With sparse points: centre = median of the points most views see near their image centre, radius = a
+    percentile of their distances (times the margin); without: the optical axes' focus and the frustum
+    radius. Either way the radius stays below `camera_clearance` x the nearest camera's distance: a camera
+    inside the sphere starts its rays inside the region the SDF must fill, and the fit paints the view there.
+    """
+    center = radius = None
+    if points is not None and len(points) >= cfg.min_points:
+        near = central_points(cameras, points, cfg)
+        if len(near) >= cfg.min_points:
+            center = np.median(near, axis=0)
+            radius = float(np.percentile(np.linalg.norm(near - center, axis=1), cfg.object_percentile)) * cfg.margin
+    if center is None or not radius or radius <= 0:
+        n = _orbit_normalization(cameras, points, cfg, "nearest", cfg.object_percentile)
+        center, radius = n.center, 1.0 / n.scale
+    o, _ = optical_axes(cameras)
+    nearest = float(np.linalg.norm(o - center, axis=1).min())
+    radius = min(radius, cfg.camera_clearance * nearest)
+    return Normalization(center=np.asarray(center, dtype=np.float64), scale=_inv(radius))
 
 
 def normalize_outdoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:

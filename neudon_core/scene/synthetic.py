@@ -243,11 +243,14 @@ def generate_scene(
     spp: int | None = None,
     mesh_resolution: int = 192,
     progress: bool = True,
+    masks: bool = True,
 ) -> Scene:
     """Write a synthetic scene folder and return it loaded (kind "object" or "room"; "indoor" = "room").
 
     Defaults per kind are in `DEFAULTS` (object: 64 views 160x160; room: 96 views 192x144). Every
     `test_every`-th view (0, 8, 16, ...) is split "test". `spp` is the sub-pixel grid per axis (default per kind).
+    `masks=False` leaves the object's masks out, as most phone and SfM captures come (the background colour
+    is still in the images).
     """
     from ..progress import make_progress
     from .images import write_image
@@ -287,7 +290,7 @@ def generate_scene(
             name = f"{i:03d}.png"
             write_image(out / "images" / name, r.rgb)
             mask = None
-            if kind == "object":
+            if kind == "object" and masks:
                 mask = f"masks/{name}"
                 write_image(out / mask, r.alpha)
             else:
@@ -312,6 +315,7 @@ def generate_scene(
                 "mesh_resolution": int(mesh_resolution),
                 "background": list(map(float, d.background)),
                 "fov_deg": float(fov),
+                "masks": bool(masks and kind == "object"),
                 "pixels_missing_the_mesh": missed if kind == "room" else None,
                 "textureless_parts": list(TEXTURELESS_OBJECT_PARTS if kind == "object" else TEXTURELESS_ROOM_PARTS),
             },

@@ -38,6 +38,7 @@ from typing import Any
 from ..errors import ConfigError
 
 PROFILES = ("paper", "cpu")
+BACKGROUNDS = ("auto", "none", "constant", "nerf++")
 PRESETS = ("neudonatello", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus", "neuralangelo")
 
 
@@ -65,6 +66,7 @@ class ModelConfig:
     unc_layers: int = 2
     var_floor: float = 1e-6
     var_init: float = 1e-4
+    var_bound: float = 3.0  # beta_f <= var_bound x the current scale cap (fields.fieldset.variance_cap); 0: off
     color_hidden: int = 256
     color_layers: int = 4
     appearance_dim: int = 32
@@ -97,7 +99,8 @@ class RenderConfig:
     density_stage2: str = "tuvr"
     fprime_min: float = 0.1  # |f'| clamp from below in TUVR
     n_bg: int = 32  # background samples (outdoor), linear in disparity
-    background: str = "auto"  # auto: nerf++ for outdoor scenes, none otherwise
+    background: str = "auto"  # auto | none | constant | nerf++; auto: by what the scene has (train.backgrounds)
+    bg_init: tuple = ()  # `constant`: the starting RGB; empty: the images' median border colour
     white_bg: bool = False  # masked object scenes: the colour behind the object (else estimated from images)
 
 
@@ -119,6 +122,8 @@ class LossConfig:
     lipschitz: float = 1e-5
     curvature: float = 0.0  # Neuralangelo
     mask: float = 0.1  # silhouette loss weight where masks are present
+    rgb_region: str = "auto"  # all | mask (colour losses inside the masks only, NeuS) | auto: mask unless the
+    # masked-out pixels show one colour (then that colour is a target too, as on the demo's white backdrop)
     mask_kind: str = "opacity"  # opacity (NeuS) | sdf: zero level vs mask (IDR); sdf measured worse on the demo
     adaptive: bool = True  # uncertainty-adaptive weights on eikonal and smoothness (stage 2)
     adaptive_stage1: bool = False
@@ -170,6 +175,8 @@ class TrainConfig:
     eval_views: int = 3  # held-out views rendered for the final PSNR (0 = skip)
     eval_width: int = 0  # 0: full size
     nan_patience: int = 5
+    downscale: int = 0  # train (and evaluate) on images shrunk by this factor; 0: the smallest keeping max_side
+    max_side: int = 0  # with downscale 0: longest image side in pixels (0 = full size)
     chunk: int = 1024  # rays per chunk when rendering whole images
 
 
@@ -215,6 +222,7 @@ def _apply_cpu(cfg: Config) -> None:
     t = cfg.train
     t.iters, t.num_step_max, t.num_step_min, t.num_taps = 3500, 0.02, 1.0 / (4 * 256), 4
     t.ckpt_every, t.preview_every, t.log_every = 500, 700, 25
+    t.max_side = 512  # 2 cores visit each pixel of a 12 MP capture about never; see Scene.downscaled
     t.chunk = 2048
     cfg.loss.smooth_points = 1024
     cfg.loss.bias_ramp_frac = 0.1
@@ -307,6 +315,12 @@ def validate_config(cfg: Config) -> None:
 
     if any(k not in KINDS for k in cfg.loss.bias_kinds):
         raise ConfigError(f"loss.bias_kinds must name scene kinds ({', '.join(KINDS)})")
+    if cfg.render.background not in BACKGROUNDS:
+        raise ConfigError(f"render.background must be one of {', '.join(BACKGROUNDS)}")
+    if len(cfg.render.bg_init) not in (0, 3):
+        raise ConfigError("render.bg_init must be three numbers (an RGB colour in [0, 1])")
+    if cfg.loss.rgb_region not in ("auto", "all", "mask"):
+        raise ConfigError("loss.rgb_region must be auto, all or mask")
     if cfg.loss.mask_kind not in ("sdf", "opacity"):
         raise ConfigError("loss.mask_kind must be sdf or opacity")
     for k in ("grad_stage1", "grad_stage2"):
@@ -316,6 +330,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("render.n_mc must be at least 2 (the sample variance needs two draws)")
     if cfg.train.rays <= 0 or cfg.train.iters <= 0:
         raise ConfigError("train.rays and train.iters must be positive")
+    if cfg.train.downscale < 0 or cfg.train.max_side < 0:
+        raise ConfigError("train.downscale and train.max_side must be >= 0 (0: automatic / full size)")
     if cfg.train.num_taps not in (4, 6):
         raise ConfigError("train.num_taps must be 4 (tetrahedron) or 6 (central differences)")
     if len(cfg.proposal.samples) != len(cfg.proposal.finest):

@@ -32,17 +32,23 @@ class RaySource:
         counts = self.wh[:, 0] * self.wh[:, 1]
         self.offsets = torch.cat([torch.zeros(1, dtype=torch.long, device=device), torch.cumsum(counts, 0)])
         self.n_pixels = int(self.offsets[-1])
-        self.bg_color = self._background_color()
+        self.bg_color, self.plain_outside = self._background_color()
 
-    def _background_color(self) -> torch.Tensor | None:
-        """Masked objects: the colour behind the object, the median of the masked-out pixels."""
+    def _background_color(self) -> tuple[torch.Tensor | None, bool]:
+        """Masked objects: the colour behind the object (median of the masked-out pixels), and whether the
+        masked-out pixels show that one colour (DTU does not: a white table, and a dark lab above it in
+        some views; fitting those to one colour fights the mask loss)."""
+        from .backgrounds import PLAIN_SHARE, PLAIN_TOL
+
         if self.mask is None or self.scene.kind != "object":
-            return None
+            return None, False
         out = self.rgb[~self.mask]
         if out.shape[0] == 0:
-            return None
+            return None, False
         sub = out[:: max(1, out.shape[0] // 200_000)].float() / 255.0
-        return sub.median(0).values.to(torch.float32)
+        med = sub.median(0).values.to(torch.float32)
+        share = float(((sub - med).abs().max(-1).values <= PLAIN_TOL).float().mean())
+        return med, share >= PLAIN_SHARE
 
     def sample(self, n: int) -> dict:
         """n random training rays (CPU RNG, so runs are identical across devices' RNG differences)."""

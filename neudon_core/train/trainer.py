@@ -19,12 +19,14 @@ from .. import runs
 from ..atomic import write_json, write_text
 from ..device import pick_device
 from ..errors import InputError, TrainingError
-from ..fields.fieldset import FieldSet
+from ..fields.fieldset import FieldSet, variance_cap
 from ..progress import console, make_progress
 from ..render.renderer import RenderState, render_rays
 from ..scene.model import Scene
 from . import losses as L
 from . import schedules as S
+from .backgrounds import resolve_background
+from .health import HealthCheck
 from .checkpoint import check_same_config, load_checkpoint, save_checkpoint, set_rng_state
 from .config import Config
 from .data import RaySource, image_rays
@@ -40,13 +42,19 @@ class FitResult:
     s_per_it: float
     psnr_test: float | None = None
     last: dict[str, float] = field(default_factory=dict)
+    psnr_mask: float | None = None  # held-out PSNR inside the masks (masked scenes)
+    warnings: list[str] = field(default_factory=list)
 
 
 class Trainer:
     """Holds the fields, optimiser and data of one run; `step()` does one iteration."""
 
     def __init__(self, scene: Scene, cfg: Config, device: torch.device):
+        self.full_scene = scene
+        scene = scene.downscaled(downscale_factor(cfg, scene))
         self.scene, self.cfg, self.device = scene, cfg, device
+        self.background_reason = (resolve_background(cfg, scene) if cfg.render.background == "auto" or
+                                  (cfg.render.background == "constant" and not cfg.render.bg_init) else "")
         torch.manual_seed(cfg.train.seed)
         self.data = RaySource(scene, device)
         centers = scene.normalization.to_normalized(scene.camera_centers())
@@ -65,6 +73,9 @@ class Trainer:
         self.stage = 0
         self.step_i = 0
         self.nan_run = 0
+        self.last_eval: dict[str, float] = {}
+        rr = cfg.loss.rgb_region
+        self.rgb_in_mask = self.data.mask is not None and (rr == "mask" or (rr == "auto" and not self.data.plain_outside))
 
     # ---- stage and schedules ---------------------------------------------------------------------
     def apply_stage(self, stage: int) -> None:
@@ -91,7 +102,7 @@ class Trainer:
             num_step_max=cfg.train.num_step_max, num_step_min=cfg.train.num_step_min, num_step_fixed=fixed,
             laplacian=training and cfg.loss.curvature > 0 and set_["grad_mode"] == "numerical",
             fprime_min=cfg.render.fprime_min, n_mc=cfg.render.n_mc, s_learned=cfg.schedule.s_learned,
-            num_taps=cfg.train.num_taps)
+            num_taps=cfg.train.num_taps, var_cap=variance_cap(cfg.model.var_bound, S.s_sched(cfg, step)))
 
     def set_lrs(self, step: int) -> dict[str, float]:
         lrs = {"fg": S.fg_lr(self.cfg, step), "bg": S.bg_lr(self.cfg, step), "prop": S.proposal_lr(self.cfg, step)}
@@ -104,14 +115,17 @@ class Trainer:
         cfg, lc = self.cfg, self.cfg.loss
         st = stage_settings(cfg, stage_at(cfg, step))
         parts: dict[str, tuple[float, torch.Tensor]] = {}
-        parts["rgb"] = (lc.rgb, L.rgb_l1(out["rgb"], batch["rgb"]))
+        sel = batch["mask"] if self.rgb_in_mask else None  # NeuS: colour only where the mask says object
+        pred, gt = (out["rgb"], batch["rgb"]) if sel is None else (out["rgb"][sel], batch["rgb"][sel])
+        parts["rgb"] = (lc.rgb, L.rgb_l1(pred, gt) if gt.shape[0] else out["rgb"].sum() * 0.0)
         var = out["var"]
         w_adapt = None
         if st["adaptive"] and var is not None:
             w_adapt = L.adaptive_weights(var, lc.mu, lc.eta, lc.k, lc.tau)
         parts["eikonal"] = (lc.eikonal, L.eikonal(out["grad"], w_adapt))
-        if st["nll"] > 0 and "rgb_var" in out:
-            parts["nll"] = (st["nll"], L.beta_nll(out["rgb"], batch["rgb"], out["rgb_var"], lc.nll_gamma, lc.nll_eps))
+        if st["nll"] > 0 and "rgb_var" in out and gt.shape[0]:
+            var_c = out["rgb_var"] if sel is None else out["rgb_var"][sel]
+            parts["nll"] = (st["nll"], L.beta_nll(pred, gt, var_c, lc.nll_gamma, lc.nll_eps))
         o, d = batch["o"], batch["d"]
         valid = batch["mask"] if "mask" in batch else None
         if st["bias"]:
@@ -155,7 +169,7 @@ class Trainer:
         w = None
         if adaptive and self.fields.uncertainty is not None and out["var"] is not None:
             with torch.no_grad():
-                v = self.fields.variance(x, feats)
+                v = self.fields.variance(x, feats, self.render_state(self.step_i).var_cap)
             w = L.adaptive_weights(v, lc.mu, lc.eta, lc.k, lc.tau, ref=out["var"])
         return L.smoothness(n0, F.normalize(g1, dim=-1), w)
 
@@ -187,12 +201,17 @@ class Trainer:
             self.optimizer.step()
             self.nan_run = 0
             with torch.no_grad():
-                rec["psnr"] = L.psnr(out["rgb"].detach(), batch["rgb"])
+                sel = batch["mask"] if self.rgb_in_mask else slice(None)
+                rec["psnr"] = L.psnr(out["rgb"].detach()[sel], batch["rgb"][sel])
         rec["loss"] = float(total.detach())
         rec.update({k: float(v.detach()) for k, v in parts.items()})
         rec.update({f"lr_{k}": v for k, v in lrs.items()})
         rec["s_sched"] = st.s_sched
         rec["s_mean"] = float(out["scale"].detach().mean())
+        rec["acc_mean"] = float(out["acc"].detach().mean())
+        if st.var_cap > 0 and out["var"] is not None:
+            rec["var_cap"] = st.var_cap
+            rec["var_raw_mean"] = float(out["var_raw_mean"])
         if out["var"] is not None:
             rec["var_mean"] = float(out["var"].detach().mean())
         self.step_i += 1
@@ -227,15 +246,38 @@ class Trainer:
             return None
         pick = [test[int(round(i))] for i in np.linspace(0, len(test) - 1, min(n_views, len(test)))]
         rng = torch.get_rng_state()
-        mses = []
+        mses, mses_mask = [], []
         for i in pick:
             r = self.render_image(i, width)
-            mses.append(float(((np.clip(r["rgb"], 0, 1) - r["gt"]) ** 2).mean()))
+            se = ((np.clip(r["rgb"], 0, 1) - r["gt"]) ** 2).mean(-1)
+            mses.append(float(se.mean()))
+            m = self.scene.load_mask(i)
+            if m is not None:
+                if m.shape != se.shape:
+                    import cv2
+
+                    m = cv2.resize(m.astype(np.uint8), (se.shape[1], se.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
+                if m.any():
+                    mses_mask.append(float(se[m].mean()))
         torch.set_rng_state(rng)
-        return float(np.mean([-10 * math.log10(max(m, 1e-12)) for m in mses]))
+        to_db = lambda ms: float(np.mean([-10 * math.log10(max(v, 1e-12)) for v in ms]))  # noqa: E731
+        self.last_eval = {"psnr": to_db(mses)}
+        if mses_mask and len(mses_mask) == len(mses):
+            self.last_eval["psnr_mask"] = to_db(mses_mask)  # inside the masks: what the method reconstructs
+        return self.last_eval["psnr"]
 
     def state_extra(self) -> dict[str, Any]:
         return {"nan_run": self.nan_run}
+
+
+def downscale_factor(cfg: Config, scene: Scene) -> int:
+    """train.downscale, or the smallest integer factor that brings the longest side within train.max_side."""
+    if cfg.train.downscale > 0:
+        return int(cfg.train.downscale)
+    if cfg.train.max_side <= 0:
+        return 1
+    longest = max(max(f.camera.width, f.camera.height) for f in scene.frames)
+    return max(1, math.ceil(longest / cfg.train.max_side))
 
 
 def _make_optimizer(groups, sc) -> torch.optim.Optimizer:
@@ -314,10 +356,14 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     run_dir = Path(run_dir)
     dev = pick_device(device)
     ck = None
+    scene = Scene.load(scene_dir)
+    bg_reason = ""
     if resume:
         runs.check_run(run_dir)
         saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
         cfg = saved if config is None else config
+        if cfg.render.background == "auto" or (cfg.render.background == "constant" and not cfg.render.bg_init):
+            bg_reason = resolve_background(cfg, scene)
         ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
         check_same_config(runs.checkpoint_path(run_dir), ck, cfg)
     else:
@@ -326,8 +372,10 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         cfg = config
         if runs.checkpoint_path(run_dir).is_file():
             raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
-    scene = Scene.load(scene_dir)
+        if cfg.render.background == "auto" or (cfg.render.background == "constant" and not cfg.render.bg_init):
+            bg_reason = resolve_background(cfg, scene)
     trainer = Trainer(scene, cfg, dev)
+    trainer.background_reason = bg_reason or trainer.background_reason or "as in the run's config"
     if ck is not None:
         try:
             trainer.fields.load_state_dict(ck["fields"])
@@ -351,7 +399,16 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
 
     _write_info(run_dir, scene, cfg, trainer.step_i, "running", device=str(dev))
     if on_start is not None:
-        on_start(cfg, trainer.step_i, str(dev))
+        c0, c1 = scene.frames[0].camera, trainer.scene.frames[0].camera
+        images = f"{c0.width}x{c0.height}" + (f" -> {c1.width}x{c1.height} (downscale {trainer.scene.downscale})"
+                                             if trainer.scene.downscale > 1 else "")
+        info = {"background": trainer.background_reason, "images": images}
+        if trainer.data.mask is not None:
+            info["masks"] = ("colour loss inside the masks only (the masked-out pixels are not one colour)"
+                             if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")
+        on_start(cfg, trainer.step_i, str(dev), info)
+    health = HealthCheck(cfg, scene)
+    warnings: list[str] = []
     t0 = time.perf_counter()
     start_step = trainer.step_i
     times: list[float] = []
@@ -381,6 +438,10 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
                     window = times[-tc.log_every:]
                     rec["s_it"] = float(np.mean(window))
                     log.write(json.dumps(rec) + "\n")
+                    for w in health.update(s, rec, trainer):
+                        warnings.append(w)
+                        log.write(json.dumps({"step": s, "warning": w}) + "\n")
+                        console.print(f"[yellow]warning:[/] {w}", highlight=False)
                     log.flush()
                 if progress is not None:
                     progress.update(task, completed=s, status=f"stage {rec['stage']} loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.2f}")
@@ -401,14 +462,15 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     spi = float(np.mean(times)) if times else 0.0
     if trainer.step_i < cfg.train.iters:
         save("stopped")
-        return FitResult(run_dir, trainer.step_i, "stopped", wall, spi, None, last)
+        return FitResult(run_dir, trainer.step_i, "stopped", wall, spi, None, last, warnings=warnings)
     save("evaluating")
     psnr = trainer.evaluate(tc.eval_views, tc.eval_width)
     if tc.preview_every > 0:
         save_preview(trainer, run_dir, preview_frame)
     _write_info(run_dir, scene, cfg, trainer.step_i, "done", psnr_test=psnr, s_per_it=spi,
-                train_wall_s=wall, steps_this_session=trainer.step_i - start_step)
-    return FitResult(run_dir, trainer.step_i, "done", wall, spi, psnr, last)
+                train_wall_s=wall, steps_this_session=trainer.step_i - start_step, warnings=warnings,
+                **({"psnr_test_mask": trainer.last_eval["psnr_mask"]} if "psnr_mask" in trainer.last_eval else {}))
+    return FitResult(run_dir, trainer.step_i, "done", wall, spi, psnr, last, trainer.last_eval.get("psnr_mask"), warnings)
 
 
 class _Null:

@@ -30,6 +30,8 @@ class ReaderOptions:
     normalize: NormalizeConfig = field(default_factory=NormalizeConfig)
     background: str = "white"  # RGBA sources are composited on this ("white", "black")
     images: Path | None = None  # image folder when it is not where the format expects it
+    masks: bool = True  # False: drop the source's masks (alpha stays composited), train as an unmasked capture
+    bg_model: str | None = None  # background model recorded in scene.json for `fit` (none | constant | nerf++)
 
     def scene_kind(self, default: str) -> str:
         k = self.kind or default
@@ -157,12 +159,21 @@ def finish_scene(
     if not splits_fixed:
         for f, s in zip(frames, assign_splits(len(frames), opts.test_every)):
             f.split = s
+    if not opts.masks:
+        for f in frames:
+            if f.mask is not None and (Path(out) / f.mask).is_file():
+                (Path(out) / f.mask).unlink()
+            f.mask = None
+        md = Path(out) / MASKS_DIR
+        if md.is_dir() and not any(md.rglob("*.*")):
+            shutil.rmtree(md)
     if normalization is None:
         normalization = compute_normalization(kind, [f.camera for f in frames], points, opts.normalize)
     src = dict(source or {})
     if points is not None:
         src.setdefault("num_points", int(len(points)))
-    scene = Scene(root=Path(out), frames=frames, kind=kind, normalization=normalization, gt_mesh=gt_mesh, source=src)
+    scene = Scene(root=Path(out), frames=frames, kind=kind, normalization=normalization, gt_mesh=gt_mesh, source=src,
+                  background=opts.bg_model)
     scene.save()
     return scene
 

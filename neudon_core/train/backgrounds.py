@@ -1,0 +1,67 @@
+"""Which background model a run gets, decided from what the scene has, not from its kind alone.
+
+- masked objects: none (the mask loss holds the silhouette; the colour behind is the masked-out median);
+- objects without masks on a plain backdrop (the images' borders are one colour): a learned constant;
+- objects without masks in a real surrounding, and outdoor scenes: NeRF++ outside the unit sphere;
+- indoor scenes: none (the room closes around the cameras).
+Without a background model an unmasked object's rays that miss it composite to black, and the SDF has to
+paint the backdrop with geometry (PSNR 7 dB, variance running away); that is the failure this avoids.
+A choice recorded in scene.json (`prepare --bg-model`) or given with `--set render.background=` wins.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..scene.model import Scene
+
+BORDER_FRAC = 0.03  # the image ring that must show the backdrop
+PLAIN_TOL = 0.06  # |pixel - median| (max over RGB) for a border pixel to count as the backdrop
+PLAIN_SHARE = 0.9  # share of border pixels within PLAIN_TOL for a plain backdrop
+
+
+def border_pixels(img: np.ndarray, frac: float = BORDER_FRAC) -> np.ndarray:
+    h, w = img.shape[:2]
+    b = max(1, int(round(frac * min(h, w))))
+    return np.concatenate([img[:b].reshape(-1, 3), img[-b:].reshape(-1, 3), img[:, :b].reshape(-1, 3),
+                           img[:, -b:].reshape(-1, 3)])
+
+
+def plain_backdrop(scene: Scene, max_images: int = 12) -> tuple[bool, np.ndarray, float]:
+    """(plain?, median border colour, share of border pixels within PLAIN_TOL of it) over some train images."""
+    idx = scene.split_indices("train")
+    pick = [idx[int(round(i))] for i in np.linspace(0, len(idx) - 1, min(max_images, len(idx)))]
+    px = np.concatenate([border_pixels(scene.load_image(i)) for i in pick])
+    med = np.median(px, axis=0)
+    share = float((np.abs(px - med).max(axis=1) <= PLAIN_TOL).mean())
+    return share >= PLAIN_SHARE, med, share
+
+
+def choose_background(requested: str, scene: Scene) -> tuple[str, str, tuple[float, float, float] | None]:
+    """-> (model, why, initial colour for `constant` or None)."""
+    if requested != "auto":
+        return requested, "set in the config", None
+    if scene.background is not None:
+        return scene.background, "recorded in scene.json", None
+    if scene.kind == "outdoor":
+        return "nerf++", "outdoor scene", None
+    if scene.kind == "indoor":
+        return "none", "indoor scene (closed around the cameras)", None
+    if scene.has_masks():
+        return "none", "object with masks (mask loss, masked-out colour behind it)", None
+    plain, med, share = plain_backdrop(scene)
+    if plain:
+        rgb = tuple(float(c) for c in med)
+        return "constant", (f"object without masks on a plain backdrop ({share:.0%} of the image borders within "
+                            f"{PLAIN_TOL} of ({rgb[0]:.2f}, {rgb[1]:.2f}, {rgb[2]:.2f}))"), rgb
+    return "nerf++", f"object without masks in a real surrounding (image borders {share:.0%} plain)", None
+
+
+def resolve_background(cfg, scene: Scene) -> str:
+    """Replace `render.background = auto` by the choice for this scene, and give a `constant` background
+    without `render.bg_init` the images' border colour (in place); -> the reason, for the run header."""
+    model, why, rgb = choose_background(cfg.render.background, scene)
+    cfg.render.background = model
+    if model == "constant" and not cfg.render.bg_init:
+        cfg.render.bg_init = rgb if rgb is not None else tuple(float(c) for c in plain_backdrop(scene)[1])
+    return why
