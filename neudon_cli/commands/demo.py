@@ -23,6 +23,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         size: Optional[int] = typer.Option(None, "--size", help="image side in pixels [default: 160]"),
         kind: str = typer.Option("object", "--scene", help="built-in scene: object | room"),
         seed: int = typer.Option(0, "--seed", help="camera layout seed"),
+        no_masks: bool = typer.Option(False, "--no-masks", help="the object without masks (as most real captures come)"),
         device: str = typer.Option("auto", "--device", help="auto, cpu or cuda"),
         force: bool = typer.Option(False, "--force", help="overwrite an earlier demo in DIR"),
         overrides: Optional[List[str]] = typer.Option(None, "--set", help="trainer config key=value (repeatable)"),
@@ -30,7 +31,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from neudon_core.demo import DemoConfig, run_demo
 
         dc = DemoConfig(out=output, kind=kind, preset=preset, profile=profile, iters=iters, res=res, views=views, size=size,
-                        seed=seed, device=None if device == "auto" else device, force=force, overrides=list(overrides or []))
+                        seed=seed, masks=not no_masks, device=None if device == "auto" else device, force=force, overrides=list(overrides or []))
         r = run_demo(dc)
         m = r.metrics
         t = Table(title=f"neudon demo -> {r.report_dir / 'report.md'}")

@@ -162,11 +162,9 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
         fr = test[0]
         pic = save_mesh_beside_photo(m["vertices"], m["faces"], scene.frames[fr].camera, scene.load_image(fr),
                                      out / "pictures" / f"{c.name}.png",
-                                     title=f"{c.name}: {tcfg.preset}, {tcfg.profile} profile, {r.step} it, "
-                                           f"held-out PSNR {r.psnr_test:.1f} dB")
-        if cfg.pictures is not None:
-            Path(cfg.pictures).mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(pic, Path(cfg.pictures) / pic.name)
+                                     title=f"{c.name}: {tcfg.preset}, {tcfg.profile} profile, {r.step} it, held-out PSNR "
+                                           + (f"{r.psnr_test:.1f} dB" if r.psnr_mask is None else
+                                              f"{r.psnr_mask:.1f} dB in the masks ({r.psnr_test:.1f} all)"))
     info = runs.read_run_info(run_dir)
     result = {
         "name": c.name, "what": c.what, "kind": scene.kind, "masks": scene.has_masks(),
@@ -174,7 +172,7 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
         json.loads((run_dir / runs.CONFIG).read_text())["render"]["background"],
         "views": len(scene.frames), "image": f"{scene.frames[0].camera.width}x{scene.frames[0].camera.height}",
         "psnr": r.psnr_test, "psnr_mask": r.psnr_mask, "iters": r.step, "s_per_it": info.get("s_per_it", r.s_per_it),
-        "fit_s": t_fit, "prepare_s": t_prep, "mesh_s": t_mesh, **sanity, "warnings": r.warnings,
+        "fit_s": float(info.get("train_wall_s", t_fit)),  # training only (a finished run reopened keeps its own) "prepare_s": t_prep, "mesh_s": t_mesh, **sanity, "warnings": r.warnings,
         "picture": None if pic is None else str(pic), "signature": sig, "when": time.strftime("%Y-%m-%d %H:%M"),
     }
     write_json(res_path, result)
@@ -183,7 +181,13 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
 
 def run_real_bench(cfg: RealBenchConfig) -> list[dict[str, Any]]:
     cfg.validate()
-    return [run_entry(cfg, capture(n)) for n in cfg.captures]
+    results = [run_entry(cfg, capture(n)) for n in cfg.captures]
+    if cfg.pictures is not None:  # cached entries too, so --cached --pictures refreshes a docs folder
+        Path(cfg.pictures).mkdir(parents=True, exist_ok=True)
+        for r in results:
+            if r.get("picture") and Path(r["picture"]).is_file():
+                shutil.copyfile(r["picture"], Path(cfg.pictures) / Path(r["picture"]).name)
+    return results
 
 
 def _row(r: dict[str, Any]) -> list[str]:

@@ -22,6 +22,7 @@ class DemoConfig:
     views: int | None = None  # None: the synthetic scene's default
     size: int | None = None  # image side in pixels; None: the scene's default
     seed: int = 0
+    masks: bool = True  # False: the object without masks, as most phone / SfM captures come
     device: str | None = None
     force: bool = False
     overrides: list[str] = field(default_factory=list)  # `--set key=value` for the trainer config

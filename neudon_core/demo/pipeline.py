@@ -147,7 +147,7 @@ def run_demo(dc: DemoConfig) -> DemoResult:
     _phase(f"synthetic {dc.kind} scene", 1, n)
     t = time.perf_counter()
     scene = generate_scene(out / SCENE, dc.kind, n_views=dc.views, width=dc.size, height=dc.size, seed=dc.seed,
-                           progress=dc.progress)
+                           progress=dc.progress, masks=dc.masks)
     timings["scene"] = time.perf_counter() - t
 
     _phase(f"fit ({cfg.preset}, {cfg.profile} profile, {cfg.train.iters} iterations)", 2, n)
@@ -180,7 +180,7 @@ def _fit_mesh_eval_with_rules(out: Path, cfg, dc: DemoConfig) -> EntryResult:
 
 def _settings(dc: DemoConfig, cfg) -> dict[str, Any]:
     return {"kind": dc.kind, "preset": cfg.preset, "profile": cfg.profile, "iters": cfg.train.iters, "res": dc.res,
-            "views": dc.views, "size": dc.size, "seed": dc.seed, "overrides": list(dc.overrides)}
+            "views": dc.views, "size": dc.size, "seed": dc.seed, "masks": dc.masks, "overrides": list(dc.overrides)}
 
 
 def per_vertex_error(mesh_path: Path, scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ class HealthConfig:
     psnr_rise_db: float = 1.5  # least rise over the first logged window
     psnr_floor_db: float = 14.0  # below this at psnr_frac the fit is not working at all
     var_runaway: float = 100.0  # phi_u's raw output above this many times the bound: running away
+    var_frac: float = 0.3  # ... still so at this share of the run (early on, while colours are wrong, it is normal)
     acc_full: float = 0.985  # mean opacity above this on an unmasked object: geometry paints the backdrop
     camera_every: int = 250  # steps between checks of the SDF at the camera centres
 
@@ -66,7 +67,7 @@ class HealthCheck:
                                           f"start): the fit is not working. Likely cause: {self._causes()}")
         # phi_u's own output running away (the bound keeps what is used finite; this says why it is pinned there)
         cap, raw = rec.get("var_cap", 0.0), rec.get("var_raw_mean", 0.0)
-        if cap and raw > hc.var_runaway * cap:
+        if cap and raw > hc.var_runaway * cap and step >= hc.var_frac * iters:
             why = self._causes() if self._psnr and self._psnr[-1][1] < self.hc.psnr_floor_db else (
                 "colour the surface cannot explain: exposure or white-balance changes between the photos, reflections, "
                 "or a background the model lacks")

@@ -358,8 +358,13 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     ck = None
     scene = Scene.load(scene_dir)
     bg_reason = ""
+    prev_info: dict = {}
     if resume:
         runs.check_run(run_dir)
+        try:
+            prev_info = runs.read_run_info(run_dir)
+        except InputError:
+            prev_info = {}
         saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
         cfg = saved if config is None else config
         if cfg.render.background == "auto" or (cfg.render.background == "constant" and not cfg.render.bg_init):
@@ -467,6 +472,9 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     psnr = trainer.evaluate(tc.eval_views, tc.eval_width)
     if tc.preview_every > 0:
         save_preview(trainer, run_dir, preview_frame)
+    if not times and prev_info.get("s_per_it"):  # a finished run opened again: keep its own speed and time
+        spi, wall = float(prev_info["s_per_it"]), float(prev_info.get("train_wall_s", wall))
+        warnings = list(prev_info.get("warnings", [])) + warnings
     _write_info(run_dir, scene, cfg, trainer.step_i, "done", psnr_test=psnr, s_per_it=spi,
                 train_wall_s=wall, steps_this_session=trainer.step_i - start_step, warnings=warnings,
                 **({"psnr_test_mask": trainer.last_eval["psnr_mask"]} if "psnr_mask" in trainer.last_eval else {}))
