@@ -184,10 +184,10 @@ def test_health_check_variance_opacity_and_cameras(unmasked):
     cfg = resolve_config("neudonatello", "cpu", 1000, ["render.background=none"])
     hc = HealthCheck(cfg, s, HealthConfig(min_step=0))
     assert not hc.update(10, _rec(10, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=3.0))  # at the bound: normal
-    assert not hc.update(200, _rec(200, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=500.0))  # early: normal
-    w = hc.update(300, _rec(300, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=500.0, acc_mean=0.999))
+    assert not hc.update(200, _rec(200, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0))  # early: normal
+    w = hc.update(300, _rec(300, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0, acc_mean=0.999))
     assert any("runs away" in x for x in w) and any("opacity" in x for x in w)
-    assert not hc.update(315, _rec(315, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=500.0, acc_mean=0.999))
+    assert not hc.update(315, _rec(315, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0, acc_mean=0.999))
 
     class FakeTrainer:  # a field that is negative everywhere: every camera inside the solid
         scene, device = s, torch.device("cpu")
@@ -321,3 +321,27 @@ def test_object_meshes_keep_to_the_unit_sphere():
     assert (np.linalg.norm(c, axis=1) <= 1.0).all()
     # the kept disc has area pi (1 - 0.3^2), the whole sheet 4
     assert len(ball.faces) / len(box.faces) == pytest.approx(np.pi * (1 - 0.09) / 4, abs=0.03)
+
+
+@pytest.mark.e2e
+def test_bench_real_entry_end_to_end(unmasked, tmp_path, monkeypatch):
+    """One capture through the bench's own prepare -> fit -> mesh -> picture, then reused from its cache."""
+    import json
+
+    from neudon_core.bench import real
+    from neudon_core.scene.readers.transforms import export_transforms
+
+    export_transforms(Scene.load(unmasked), unmasked / "transforms.json")
+    cap = real.Capture("tiny", unmasked.name, "transforms", "transforms.json", what="tiny synthetic")
+    monkeypatch.setattr(real, "CAPTURES", real.CAPTURES + (cap,))
+    monkeypatch.setattr(real, "NAMES", real.NAMES + ("tiny",))
+    cfg = real.RealBenchConfig(captures=("tiny",), data=unmasked.parent, out=tmp_path / "b", iters=12, res=32,
+                               overrides=TINY, pictures=tmp_path / "pics")
+    r = real.run_real_bench(cfg)[0]
+    for k in ("psnr", "largest_component", "outside_roi", "faces", "s_per_it", "fit_s", "warnings", "background"):
+        assert k in r, k
+    assert r["background"] == "constant" and r["iters"] == 12 and r["s_per_it"] > 0
+    assert (tmp_path / "pics" / "tiny.png").is_file()
+    again = real.run_real_bench(cfg)[0]  # cached: same numbers, nothing re-run
+    assert again == json.loads((tmp_path / "b" / "results" / "tiny.json").read_text())
+    assert "tiny" in real.markdown_section([again], "neudon bench real")

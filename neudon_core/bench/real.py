@@ -172,7 +172,8 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
         json.loads((run_dir / runs.CONFIG).read_text())["render"]["background"],
         "views": len(scene.frames), "image": f"{scene.frames[0].camera.width}x{scene.frames[0].camera.height}",
         "psnr": r.psnr_test, "psnr_mask": r.psnr_mask, "iters": r.step, "s_per_it": info.get("s_per_it", r.s_per_it),
-        "fit_s": float(info.get("train_wall_s", t_fit)),  # training only (a finished run reopened keeps its own) "prepare_s": t_prep, "mesh_s": t_mesh, **sanity, "warnings": r.warnings,
+        "fit_s": float(info.get("train_wall_s", t_fit)),  # training only; a finished run reopened keeps its own
+        "prepare_s": t_prep, "mesh_s": t_mesh, **sanity, "warnings": r.warnings,
         "picture": None if pic is None else str(pic), "signature": sig, "when": time.strftime("%Y-%m-%d %H:%M"),
     }
     write_json(res_path, result)
