@@ -57,7 +57,8 @@ def save_mesh_beside_photo(vertices, faces, cam, photo: np.ndarray, path: str | 
     render = shade_normals(n, hit, cam.c2w)
     photo = resize_area(np.asarray(photo, np.float32), render.shape[1], render.shape[0])
     h, w = render.shape[:2]
-    fig, axes = plt.subplots(1, 2, figsize=(2 * 3.2 * w / max(h, w), 3.2 * h / max(h, w) + 0.4), dpi=110)
+    # at least 6 inches wide, so a portrait capture's title fits
+    fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 2 * 3.2 * w / max(h, w)), 3.2 * h / max(h, w) + 0.4), dpi=110)
     for ax, img, t in ((axes[0], photo, "held-out photo"), (axes[1], render, f"mesh ({hit.mean():.0%} of pixels hit)")):
         ax.imshow(np.clip(img, 0, 1))
         ax.set_title(t, fontsize=8)
