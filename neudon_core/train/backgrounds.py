@@ -59,7 +59,10 @@ def choose_background(requested: str, scene: Scene) -> tuple[str, str, tuple[flo
 
 def resolve_background(cfg, scene: Scene) -> str:
     """Replace `render.background = auto` by the choice for this scene, and give a `constant` background
-    without `render.bg_init` the images' border colour (in place); -> the reason, for the run header."""
+    without `render.bg_init` the images' border colour (in place); -> the reason, for the run header ("" when
+    the config was already resolved, e.g. a saved run's)."""
+    if cfg.render.background != "auto" and not (cfg.render.background == "constant" and not cfg.render.bg_init):
+        return ""
     model, why, rgb = choose_background(cfg.render.background, scene)
     cfg.render.background = model
     if model == "constant" and not cfg.render.bg_init:

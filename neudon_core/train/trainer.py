@@ -53,8 +53,7 @@ class Trainer:
         self.full_scene = scene
         scene = scene.downscaled(downscale_factor(cfg, scene))
         self.scene, self.cfg, self.device = scene, cfg, device
-        self.background_reason = (resolve_background(cfg, scene) if cfg.render.background == "auto" or
-                                  (cfg.render.background == "constant" and not cfg.render.bg_init) else "")
+        self.background_reason = resolve_background(cfg, scene)
         torch.manual_seed(cfg.train.seed)
         self.data = RaySource(scene, device)
         centers = scene.normalization.to_normalized(scene.camera_centers())
@@ -169,7 +168,7 @@ class Trainer:
         w = None
         if adaptive and self.fields.uncertainty is not None and out["var"] is not None:
             with torch.no_grad():
-                v = self.fields.variance(x, feats, self.render_state(self.step_i).var_cap)
+                v = self.fields.variance(x, feats, variance_cap(self.cfg.model.var_bound, S.s_sched(self.cfg, self.step_i)))
             w = L.adaptive_weights(v, lc.mu, lc.eta, lc.k, lc.tau, ref=out["var"])
         return L.smoothness(n0, F.normalize(g1, dim=-1), w)
 
@@ -357,7 +356,6 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     dev = pick_device(device)
     ck = None
     scene = Scene.load(scene_dir)
-    bg_reason = ""
     prev_info: dict = {}
     if resume:
         runs.check_run(run_dir)
@@ -367,20 +365,18 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             prev_info = {}
         saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
         cfg = saved if config is None else config
-        if cfg.render.background == "auto" or (cfg.render.background == "constant" and not cfg.render.bg_init):
-            bg_reason = resolve_background(cfg, scene)
-        ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
-        check_same_config(runs.checkpoint_path(run_dir), ck, cfg)
     else:
         if config is None:
             raise InputError("fit: a config is needed for a new run")
         cfg = config
         if runs.checkpoint_path(run_dir).is_file():
             raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
-        if cfg.render.background == "auto" or (cfg.render.background == "constant" and not cfg.render.bg_init):
-            bg_reason = resolve_background(cfg, scene)
+    bg_reason = resolve_background(cfg, scene)  # before the config check: a saved run's config is resolved
+    if resume:
+        ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
+        check_same_config(runs.checkpoint_path(run_dir), ck, cfg)
     trainer = Trainer(scene, cfg, dev)
-    trainer.background_reason = bg_reason or trainer.background_reason or "as in the run's config"
+    trainer.background_reason = bg_reason or "as in the run's config"
     if ck is not None:
         try:
             trainer.fields.load_state_dict(ck["fields"])
