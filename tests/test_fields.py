@@ -32,8 +32,8 @@ def test_geometric_init_gradients_agree_with_sphere(impl, inside_out):
         exact_f, exact_g = -exact_f, -exact_g
     with torch.no_grad():
         f, _, _, g_an = geo.forward_with_grad(x)
-        g_num, _ = geo.numerical_grad(x, torch.full((x.shape[0],), 1e-3))
-        g_tet, _ = geo.numerical_grad(x, torch.full((x.shape[0],), 1e-3), taps=4)
+        g_num, _, _ = geo.numerical_grad(x, torch.full((x.shape[0],), 1e-3))
+        g_tet, _, _ = geo.numerical_grad(x, torch.full((x.shape[0],), 1e-3), taps=4)
     # the init is an approximate sphere: sign, shape and normals follow it
     assert (f - exact_f).abs().mean() < 0.1
     assert (torch.sign(f) == torch.sign(exact_f)).float()[exact_f.abs() > 0.15].mean() > 0.99
@@ -45,14 +45,14 @@ def test_geometric_init_gradients_agree_with_sphere(impl, inside_out):
 
 def test_tetrahedron_stencil_is_exact_for_linear_functions():
     class Linear(GeometryNet):
-        def sdf(self, x):
-            return x @ torch.tensor([0.3, -1.2, 2.0]) + 0.7
+        def sdf_and_features(self, x):
+            return x @ torch.tensor([0.3, -1.2, 2.0]) + 0.7, torch.zeros(x.shape[0], 2)
 
     geo = Linear(SPEC, hidden=8, z_dim=4)
     x = _shell_points(100)
     step = 0.05 * torch.rand(100) + 1e-3
     for taps in (4, 6):
-        g, _ = geo.numerical_grad(x, step, taps=taps)
+        g, _, _ = geo.numerical_grad(x, step, taps=taps)
         assert torch.allclose(g, torch.tensor([0.3, -1.2, 2.0]).expand(100, 3), atol=1e-4)
     with pytest.raises(ValueError):
         geo.numerical_grad(x, step, taps=5)

@@ -98,7 +98,7 @@ def test_resume_matches_straight_run(tiny_scene, tmp_path):
     assert r2.status == "done" and r2.step == 100
     pa, pb = _params(a), _params(b)
     assert pa.keys() == pb.keys()
-    worst = max(float((pa[k] - pb[k]).abs().max()) for k in pa if pa[k].numel())
+    worst = max(float((pa[k].float() - pb[k].float()).abs().max()) for k in pa if pa[k].numel())
     assert worst <= 1e-6, worst
     # the log has one entry per logged step, none doubled by the resume
     steps = [json.loads(line)["step"] for line in (b / "log.jsonl").read_text().splitlines()]

@@ -106,3 +106,13 @@ def test_pdf_sampling_concentrates_and_interlevel():
     wrong = torch.zeros(1, 32)
     wrong[0, 5] = 1.0
     assert float(interlevel_loss(edges, w, edges, wrong)) > 0.5
+
+
+def test_median_depth_is_not_quantised_to_the_samples():
+    from neudon_core.render.renderer import median_depth
+
+    edges = torch.linspace(0.0, 1.0, 11)[None].repeat(2, 1)
+    w = torch.zeros(2, 10)
+    w[0, 4] = 1.0  # all weight in [0.4, 0.5]: half of it at 0.45
+    w[1, 4], w[1, 5] = 0.3, 0.3  # opacity 0.6: half of it (0.3) reached at the end of [0.4, 0.5]
+    torch.testing.assert_close(median_depth(w, edges), torch.tensor([0.45, 0.5]))

@@ -54,20 +54,37 @@ class ColorNet(nn.Module):
     def mean_embedding(self) -> torch.Tensor | None:
         return None if self.appearance is None else self.appearance.weight.mean(0)
 
-    def forward(self, x, z, normal, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
-        """image_ids (N,) long, or None for the mean appearance embedding (evaluation, mesh colours)."""
+    def _inputs(self, x, z, normal, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
         parts = [x, z, normal, frequency_encoding(view_dir, self.dir_freq)]
         if self.appearance is not None:
             if image_ids is None:
                 parts.append(self.mean_embedding()[None].expand(x.shape[0], -1))
             else:
                 parts.append(self.appearance(image_ids))
-        h = torch.cat(parts, dim=-1)
-        for i, layer in enumerate(self.layers):
-            h = layer(h)
-            if i < len(self.layers) - 1:
-                h = torch.relu(h)
+        return torch.cat(parts, dim=-1)
+
+    def _tail(self, h: torch.Tensor) -> torch.Tensor:
+        """Every layer after the first (whose output h is, pre-activation)."""
+        for layer in self.layers[1:]:
+            h = layer(torch.relu(h))
         return torch.sigmoid(h)
+
+    def forward(self, x, z, normal, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
+        """image_ids (N,) long, or None for the mean appearance embedding (evaluation, mesh colours)."""
+        return self._tail(self.layers[0](self._inputs(x, z, normal, view_dir, image_ids)))
+
+    def forward_draws(self, x, z, normal, normals_n, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
+        """Colours for several normals per point: normals_n (N, D, 3) -> (N, D, 3); the rest as in forward.
+
+        The first layer is linear in its input, so it runs once at the mean normal and each draw adds only
+        W_normal (n_d - n): the same values as D full forwards, with the widest matmul done once."""
+        first = self.layers[0]
+        w = first.lin.weight
+        w_hat = w * torch.clamp(first.bound() / w.abs().sum(1), max=1.0)[:, None]
+        h0 = nn.functional.linear(self._inputs(x, z, normal, view_dir, image_ids), w_hat, first.lin.bias)
+        i = x.shape[-1] + z.shape[-1]
+        dh = torch.einsum("ndk,hk->ndh", normals_n - normal[:, None], w_hat[:, i : i + 3])
+        return self._tail(h0[:, None] + dh)
 
     def lipschitz_loss(self) -> torch.Tensor:
         """prod_i softplus(kappa_i) (supp. eq. 7)."""

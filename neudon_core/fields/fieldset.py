@@ -9,6 +9,7 @@ from .background import BackgroundField, ConstantBackground
 from .color import ColorNet
 from .geometry import GeometryNet
 from .encoding import HashGridConfig
+from .grids import make_grid
 from .proposal import ProposalField
 from .scale import ScaleNet
 from .uncertainty import UncertaintyNet
@@ -46,6 +47,10 @@ class FieldSet(nn.Module):
         e = self.geometry.grid.out_dim
         self.uncertainty = (UncertaintyNet(e, m.unc_hidden, m.unc_layers, m.var_floor, m.var_init)
                             if m.uncertainty else None)
+        # phi_u's own copy of the grid, filled at the stage switch (freeze_uncertainty): see there
+        self.unc_grid = (make_grid(spec, g.impl).requires_grad_(False)
+                         if m.uncertainty and m.unc_features == "frozen" else None)
+        self.register_buffer("unc_frozen", torch.zeros((), dtype=torch.bool))
         self.color = ColorNet(m.z_dim, n_images, m.color_hidden, m.color_layers, m.appearance_dim, m.dir_freq)
         s0 = cfg.schedule.s_start
         self.scale = ScaleNet(m.z_dim, m.scale_conditioning, init=s0, floor=m.scale_floor)
@@ -62,9 +67,9 @@ class FieldSet(nn.Module):
             ProposalField(HashGridConfig(p.n_levels, 2, p.log2_table, 16, fin, 1.0, 1e-4), p.hidden, grid_impl=g.impl)
             for fin in p.finest) if p.enabled else nn.ModuleList()
 
-        from ..train.schedules import s_sched
+        from ..train.schedules import var_cap
 
-        self.final_var_cap = variance_cap(m.var_bound, s_sched(cfg, cfg.train.iters))
+        self.final_var_cap = var_cap(cfg, cfg.train.iters)
 
     def variance(self, x: torch.Tensor, feats: torch.Tensor, cap: float | None = None) -> torch.Tensor | None:
         """beta_f^2, bounded by `cap` (default: the cap at the end of the run, for meshes)."""
@@ -72,8 +77,42 @@ class FieldSet(nn.Module):
         return None if raw is None else bound_variance(raw, self.final_var_cap if cap is None else cap)
 
     def raw_variance(self, x: torch.Tensor, feats: torch.Tensor) -> torch.Tensor | None:
-        """phi_u's own output, before the bound (the health check watches it run away)."""
-        return None if self.uncertainty is None else self.uncertainty(x, feats)
+        """phi_u's own output, before the bound (the health check watches it run away).
+
+        After the stage switch phi_u reads the frozen copy of the features (`feats` of the live grid are
+        ignored then)."""
+        if self.uncertainty is None:
+            return None
+        if self.unc_grid is not None and bool(self.unc_frozen):
+            with torch.no_grad():
+                feats = self.unc_grid(x)
+        return self.uncertainty(x, feats)
+
+    def freeze_uncertainty(self) -> None:
+        """Stage 2 freezes phi_u (sec. 3.5) and, with model.unc_features=frozen, the grid features it reads.
+
+        Why a copy: the geometry grid keeps training in stage 2, so a frozen phi_u reading it live would map
+        features it never saw to variances (the stage-2 adaptive weights and the mesh's per-vertex variance).
+        Idempotent: a run resumed in stage 2 keeps the copy from its checkpoint.
+        """
+        if self.uncertainty is None:
+            return
+        self.uncertainty.requires_grad_(False)
+        for p in self.uncertainty.parameters():
+            p.grad = None
+        if self.unc_grid is not None and not bool(self.unc_frozen):
+            self.unc_grid.load_state_dict(self.geometry.grid.state_dict())
+            self.unc_frozen.fill_(True)
+
+    def load_state_dict(self, state, strict: bool = True):  # type: ignore[override]
+        """Checkpoints of runs before phi_u had its own feature copy: such a run reads the grid live."""
+        state = dict(state)
+        if self.unc_grid is not None and not any(k.startswith("unc_grid.") for k in state):
+            for k, v in self.unc_grid.state_dict().items():
+                state[f"unc_grid.{k}"] = v
+            state["unc_frozen"] = torch.zeros((), dtype=torch.bool)
+        state.setdefault("unc_frozen", torch.zeros((), dtype=torch.bool))
+        return super().load_state_dict(state, strict=strict)
 
 
 def variance_cap(bound: float, s_cap: float) -> float:

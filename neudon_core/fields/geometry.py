@@ -70,10 +70,15 @@ class GeometryNet(nn.Module):
         return f, z, feats
 
     def sdf(self, x: torch.Tensor) -> torch.Tensor:
-        """f only (skips the z outputs: numerical gradients evaluate this 6 times per sample)."""
-        hpre = self.lin1(torch.cat([x, self.grid(x)], dim=-1))
+        """f only (skips the z outputs: numerical gradients evaluate this 4-6 times per sample)."""
+        return self.sdf_and_features(x)[0]
+
+    def sdf_and_features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(f (N,), grid features (N, E)) without the z outputs."""
+        feats = self.grid(x)
+        hpre = self.lin1(torch.cat([x, feats], dim=-1))
         a = nn.functional.softplus(hpre, beta=SOFTPLUS_BETA)
-        return a @ self.lin2.weight[0] + self.lin2.bias[0]
+        return a @ self.lin2.weight[0] + self.lin2.bias[0], feats
 
     def forward_with_grad(self, x: torch.Tensor):
         """-> (f, z, feats, grad f (N, 3)) with the gradient from the chain rule, no autograd on x."""
@@ -84,31 +89,43 @@ class GeometryNet(nn.Module):
         grad = v[:, :3] + torch.einsum("ne,nek->nk", v[:, 3:], jac.to(v.dtype))
         return f, z, feats, grad
 
-    def numerical_grad(self, x: torch.Tensor, step: torch.Tensor, with_laplacian: bool = False, taps: int = 6):
+    def numerical_grad(self, x: torch.Tensor, step: torch.Tensor, with_laplacian: bool = False, taps: int = 6,
+                       tap_feats: bool = False):
         """Finite-difference gradient with a per-point step (N,) (NeuRodin's stochastic step).
 
         taps=6: central differences on the axes (the paper); taps=4: the tetrahedron stencil
         g = sum_i k_i f(x + h k_i) / (4 h), k_i in {(1,-1,-1), (-1,-1,1), (-1,1,-1), (1,1,1)}, exact for linear f
         with 4 instead of 6 SDF evaluations (the cpu profile: the grid lookups dominate the step).
-        With `with_laplacian` (6 taps only) also returns sum_k f(x +- h e_k), for the Laplacian
-        (sum - 6 f(x)) / h^2 of Neuralangelo's curvature loss.
+        Returns (grad, fsum, taps): fsum with `with_laplacian` (6 taps only) is sum_k f(x +- h e_k), for the
+        Laplacian (sum - 6 f(x)) / h^2 of Neuralangelo's curvature loss; taps with `tap_feats` is
+        (tap points (N, T, 3), their grid features (N, T, E)), so another field on the same stencil (phi_u's
+        variance, for the Monte Carlo normals) needs no grid lookups of its own.
         """
         n = x.shape[0]
         if taps == 4:
             if with_laplacian:
                 raise ValueError("the Laplacian needs the 6-tap stencil")
-            k = torch.tensor(_TETRA, device=x.device, dtype=x.dtype)  # (4, 3)
-            f4 = self.sdf((x[:, None, :] + k[None] * step[:, None, None]).reshape(-1, 3)).reshape(n, 4)
-            return (f4 @ k) / (4 * step[:, None]), None
-        if taps != 6:
+            offs = torch.tensor(TETRA_STENCIL, device=x.device, dtype=x.dtype)[None] * step[:, None, None]  # (N, 4, 3)
+        elif taps == 6:
+            eye = torch.eye(3, device=x.device, dtype=x.dtype)
+            offs = torch.cat([eye, -eye], 0)[None] * step[:, None, None]  # (N, 6, 3)
+        else:
             raise ValueError(f"numerical gradient taps must be 4 or 6, got {taps}")
-        eye = torch.eye(3, device=x.device, dtype=x.dtype)
-        offs = torch.cat([eye, -eye], 0)[None] * step[:, None, None]  # (N, 6, 3)
-        f6 = self.sdf((x[:, None, :] + offs).reshape(-1, 3)).reshape(n, 6)
-        grad = (f6[:, :3] - f6[:, 3:]) / (2 * step[:, None])
-        if with_laplacian:
-            return grad, f6.sum(1)
-        return grad, None
+        xt = (x[:, None, :] + offs).reshape(-1, 3)
+        ft, feats = self.sdf_and_features(xt)
+        ft = ft.reshape(n, taps)
+        grad = stencil_grad(ft, step)
+        fsum = ft.sum(1) if with_laplacian else None
+        extra = (xt.reshape(n, taps, 3), feats.reshape(n, taps, -1)) if tap_feats else None
+        return grad, fsum, extra
+
+
+def stencil_grad(values: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """Gradient from values (N, T) on numerical_grad's stencil (T = 4 tetrahedron or 6 axes) with step (N,)."""
+    if values.shape[1] == 4:
+        k = torch.tensor(TETRA_STENCIL, device=values.device, dtype=values.dtype)
+        return (values @ k) / (4 * step[:, None])
+    return (values[:, :3] - values[:, 3:]) / (2 * step[:, None])
 
 
 def _fibonacci_directions(n: int) -> torch.Tensor:
@@ -122,4 +139,4 @@ def _fibonacci_directions(n: int) -> torch.Tensor:
     return (u @ q).float()
 
 
-_TETRA = ((1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0), (1.0, 1.0, 1.0))
+TETRA_STENCIL = ((1.0, -1.0, -1.0), (-1.0, -1.0, 1.0), (-1.0, 1.0, -1.0), (1.0, 1.0, 1.0))

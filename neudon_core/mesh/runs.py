@@ -21,6 +21,14 @@ def load_run_field(run_dir: str | Path, device: torch.device) -> tuple[Any, Any]
     return load_surface_field(run_dir, device)
 
 
+VARIANCE_NOTE = "sdf_variance: SDF variance beta_f^2 in world units squared"
+
+
+def world_variance(variance, scale: float):
+    """beta_f^2 of the normalised frame in world units: distances scale by 1/scale, variances by scale^-2."""
+    return (variance.astype("float64") / float(scale) ** 2).astype("float32")
+
+
 def mesh_run(
     run_dir: str | Path,
     output: str | Path | None = None,
@@ -45,7 +53,12 @@ def mesh_run(
         result = extract_mesh(field, progress=progress, **mesh_options)
     except NoSurfaceError as e:
         raise NoSurfaceError(f"{run_dir}: {e}") from None
-    world = scene.normalization.to_world(result.vertices)
-    write_ply(out, world, result.faces, result.colors, result.variance, comment=f"neudon mesh of {run_dir.name}, world frame")
+    nz = scene.normalization
+    world = nz.to_world(result.vertices)
+    variance = None if result.variance is None else world_variance(result.variance, nz.scale)
+    comment = f"neudon mesh of {run_dir.name}, world frame"
+    if variance is not None:
+        comment += f"; {VARIANCE_NOTE} (normalised-frame variance x {1.0 / nz.scale**2:.6g})"
+    write_ply(out, world, result.faces, result.colors, variance, comment=comment)
     result.stats["output"] = str(out)
     return out, result

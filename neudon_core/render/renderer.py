@@ -13,7 +13,8 @@ import torch.nn.functional as F
 from .density import alpha_for, alpha_from_density
 from .sampling import interlevel_loss, sample_pdf, uniform_edges
 from ..fields.fieldset import bound_variance
-from .volume import mc_sdf_draws, mc_color_variance, weights_from_alpha
+from .volume import draw_colors_variance, mc_sdf_draws, weights_from_alpha
+from ..fields.geometry import TETRA_STENCIL, stencil_grad
 
 
 @dataclass
@@ -23,7 +24,7 @@ class RenderState:
     stage: int = 1
     density: str = "volsdf"
     grad_mode: str = "numerical"
-    s_sched: float = 0.1
+    s_bound: float = float("inf")  # upper bound of the scale this step (train.schedules.s_bound)
     mc: bool = False  # Monte Carlo colour variance (NLL)
     training: bool = True
     num_step_max: float = 0.1
@@ -37,9 +38,10 @@ class RenderState:
     var_cap: float = 0.0  # bound on beta_f^2 this step (fields.fieldset.variance_cap); 0 = none
 
 
-def _point_grads(geo, x: torch.Tensor, st: RenderState):
-    """f, z, feats, grad (+ laplacian) at x by the stage's gradient mode."""
-    lap = None
+def _point_grads(geo, x: torch.Tensor, st: RenderState, want_taps: bool = False):
+    """f, z, feats, grad (+ laplacian) at x by the stage's gradient mode; with `want_taps` (numerical mode)
+    also (tap points, tap features, step) of the stencil, else None."""
+    lap = taps = None
     if st.grad_mode == "analytic":
         f, z, feats, grad = geo.forward_with_grad(x)
     else:
@@ -50,10 +52,50 @@ def _point_grads(geo, x: torch.Tensor, st: RenderState):
             step = (torch.rand_like(f) * st.num_step_max).clamp_min(st.num_step_min)
         else:
             step = torch.full_like(f, st.num_step_min)
-        grad, fsum = geo.numerical_grad(x, step, with_laplacian=st.laplacian, taps=6 if st.laplacian else st.num_taps)
+        grad, fsum, extra = geo.numerical_grad(x, step, with_laplacian=st.laplacian,
+                                               taps=6 if st.laplacian else st.num_taps, tap_feats=want_taps)
         if st.laplacian:
             lap = (fsum - 6 * f) / step**2
-    return f, z, feats, grad, lap
+        if extra is not None:
+            taps = (*extra, step)
+    return f, z, feats, grad, lap, taps
+
+
+def _beta_grad(fields, x: torch.Tensor, st: RenderState, taps, idx: torch.Tensor) -> torch.Tensor:
+    """grad beta_f (K, 3) at the samples x[idx], on the numerical-gradient stencil (reusing its grid
+    features), so the n-th draw's normal is normalise(grad f + eps_n grad beta_f) (METHOD.md, Uncertainty
+    by Monte Carlo)."""
+    if taps is None:  # analytic stage: a tetrahedron of its own (phi_u detaches its features anyway)
+        xi = x[idx]
+        step = torch.full_like(xi[:, 0], max(0.5 * st.num_step_max, st.num_step_min))
+        xt = xi[:, None, :] + torch.tensor(TETRA_STENCIL, device=x.device, dtype=x.dtype)[None] * step[:, None, None]
+        with torch.no_grad():
+            ft = fields.geometry.grid(xt.reshape(-1, 3)).reshape(xt.shape[0], 4, -1)
+    else:
+        xt, ft, step = (t[idx] for t in taps)
+    n, t = xt.shape[:2]
+    vt = bound_variance(fields.raw_variance(xt.reshape(-1, 3), ft.reshape(n * t, -1)), st.var_cap)
+    return stencil_grad(torch.sqrt(vt).reshape(n, t), step)
+
+
+def _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R: int, S: int):
+    """Per-draw colours c_n = phi_c(z, d, n_n) (R, S, N, 3) where any draw's weight is > MC_WEIGHT_MIN;
+    elsewhere every draw keeps the mean colour (its weight bounds what that changes). -> (colours, share of
+    the samples that got per-draw colours)."""
+    N = eps.shape[-1]
+    keep = (w_n.detach().amax(1) > MC_WEIGHT_MIN).reshape(-1)  # (R*S,) from (R, N, S)
+    full = rgb.reshape(R * S, 1, 3).expand(R * S, N, 3)
+    idx = keep.nonzero()[:, 0]
+    if idx.numel() == 0:
+        return full.reshape(R, S, N, 3), 0.0
+    e = eps.reshape(R * S, N)[idx]
+    grad_beta = _beta_grad(fields, x, st, taps, idx)
+    n_n = F.normalize(grad[idx, None, :] + e[..., None] * grad_beta[:, None, :], dim=-1)
+    c = fields.color.forward_draws(x[idx], z[idx], normal[idx], n_n, dirs[idx], None if ids is None else ids[idx])
+    return full.index_put((idx,), c).reshape(R, S, N, 3), idx.numel() / (R * S)
+
+
+MC_WEIGHT_MIN = 1e-3  # measured on the demo at step 3: 48 % of the samples above it (64 % above 1e-4)
 
 
 def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor,
@@ -84,12 +126,13 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
 
     # ---- fields ---------------------------------------------------------------------------------
     geo = fields.geometry
-    f, z, feats, grad, lap = _point_grads(geo, x, st)
+    per_draw = st.mc and cfg.render.mc_colors == "per_draw" and fields.uncertainty is not None
+    f, z, feats, grad, lap, taps = _point_grads(geo, x, st, want_taps=per_draw)
     normal = F.normalize(grad, dim=-1)
     var_raw = fields.raw_variance(x, feats)
     var = None if var_raw is None else bound_variance(var_raw, st.var_cap)
     s_u = fields.scale(z, dirs, var)
-    s = s_u if st.s_learned else torch.minimum(s_u, torch.full_like(s_u, st.s_sched))
+    s = s_u if st.s_learned else s_u.clamp(max=st.s_bound)
     ids = None if image_ids is None else image_ids[:, None].expand(R, S).reshape(-1)
     rgb = fields.color(x, z, normal, dirs, ids)
 
@@ -128,18 +171,40 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
                normal=(w[..., None] * normal.reshape(R, S, 3)).sum(1), f=f, grad=grad, x=x, var=var,
                scale=s, laplacian=lap, mids=mids, edges=edges)
     out["scale_map"] = (w * sR).sum(1)
+    if not st.s_learned:
+        out["s_free"] = (s_u.detach() < st.s_bound).float().mean()
     if var is not None:
         out["var_map"] = (w * var.reshape(R, S)).sum(1)
         out["var_raw_mean"] = var_raw.detach().mean()
     # ---- Monte Carlo uncertainty (sec. 3.2) ------------------------------------------------------
     if st.mc and var is not None:
-        fn = mc_sdf_draws(fR, var.reshape(R, S), st.n_mc)
+        eps = torch.randn(R, S, st.n_mc, device=o.device, dtype=fR.dtype)
+        fn = mc_sdf_draws(fR, var.reshape(R, S), st.n_mc, eps)
         alpha_n = alpha_for(st.density, fn, fprime[..., None], delta[..., None], sR[..., None], st.fprime_min)
-        out["rgb_var"] = mc_color_variance(alpha_n, rgbR, bg)
+        w_n, t_n = weights_from_alpha(alpha_n.transpose(1, 2))  # (R, N, S), (R, N)
+        rgb_n = rgbR
+        if per_draw:
+            rgb_n, out["mc_share"] = _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R, S)
+        out["rgb_var"] = draw_colors_variance(w_n, t_n, rgb_n, bg)
     # ---- proposal supervision -----------------------------------------------------------------
     if prop_hist and st.training:
         out["interlevel"] = sum(interlevel_loss(edges, w, e, wp) for e, wp in prop_hist)
     # surface point per ray (argmax of the weights), used by the bias and smoothness losses
     imax = w.argmax(1)
     out["t_star"] = mids.gather(1, imax[:, None])[:, 0]
+    out["t_median"] = median_depth(w.detach(), edges)
     return out
+
+
+def median_depth(w: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
+    """Where the accumulated weight reaches half the ray's opacity, linear within the sample's interval.
+
+    Unlike the argmax of the weights at sample midpoints, it is not quantised to the sample spacing
+    (with 32 final samples the argmax sits up to half a spacing in front of the peak)."""
+    cw = torch.cumsum(w, 1)
+    half = 0.5 * cw[:, -1:]
+    i = torch.searchsorted(cw.contiguous(), half.contiguous()).clamp(max=w.shape[1] - 1)
+    before = torch.where(i > 0, cw.gather(1, (i - 1).clamp_min(0)), torch.zeros_like(half))
+    frac = ((half - before) / w.gather(1, i).clamp_min(1e-12)).clamp(0.0, 1.0)
+    lo, hi = edges.gather(1, i), edges.gather(1, i + 1)
+    return (lo + frac * (hi - lo))[:, 0]

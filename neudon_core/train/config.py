@@ -6,13 +6,14 @@ trains in about eleven minutes on 2 cores. Deviations of `cpu` from `paper` (siz
   (point, level, corner); finer levels than the images' pixel footprint only added surface noise (measured);
 - MLPs 64 wide, colour 2 hidden layers (paper 256 / 4): CPU matmuls dominate otherwise;
 - proposal samples (64, 32) then 32 final (paper (256, 96) then 48);
-- N_mc kept at 10 (it is cheap: colours are not re-run per draw);
+- N_mc kept at 10 (only the colour head runs per draw, on the samples with weight > 1e-3 in some draw);
 - learning rate 1e-2 decaying exponentially to 5% (paper: 1e-3, steps x0.1 at 53%/80%): at 1.4k iterations
   lr 1e-3 never learned the textured parts (held-out PSNR 25 dB);
-- the global scale schedule 0.1 -> 0.008 over the first 40% of the run (paper: -> 1e-3 over half): a
-  scale below the final sample spacing left a lumpy surface (mean |SDF| on GT 1.02% -> 0.88% of the
-  radius, PSNR 25.8 -> 28.6 dB at 1.2k iterations going from 0.003 to 0.01); at 3.5k iterations 0.008
-  beat 0.01 and 0.006 (0.436% / 32.2 dB vs 0.475% at 2.8k / 31.8 dB and 0.437% / 30.6 dB);
+- the scale bound's stage-2 end value 0.008 (paper 3e-4; stage 1 ends at the paper's 0.01 in both; the
+  shape, from infinity in each stage, is the paper's): with 32 final samples a scale below the sample
+  spacing left a lumpy surface (measured with the earlier global schedule: mean |SDF| on GT 1.02% -> 0.88%
+  of the radius, PSNR 25.8 -> 28.6 dB at 1.2k iterations going from 0.003 to 0.01; at 3.5k iterations
+  0.008 beat 0.01 and 0.006: 0.436% / 32.2 dB vs 0.475% / 31.8 dB and 0.437% / 30.6 dB);
 - (eikonal weight kept at the paper's 0.01: at 3.5k iterations the 0.1 of earlier, shorter cpu profiles
   pulled the convex parts ~0.0036 inside the truth: mean |SDF| on GT 0.436% vs 0.376% of the radius;
   0.003 gave 0.452%);
@@ -39,6 +40,8 @@ from ..errors import ConfigError
 
 PROFILES = ("paper", "cpu")
 BACKGROUNDS = ("auto", "none", "constant", "nerf++")
+# keys older runs' config.json may hold; they no longer do anything (read, then dropped)
+RETIRED_KEYS = ("schedule.s_end", "schedule.s_anneal_frac")
 PRESETS = ("neudonatello", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus", "neuralangelo")
 
 
@@ -66,6 +69,7 @@ class ModelConfig:
     unc_layers: int = 2
     var_floor: float = 1e-6
     var_init: float = 1e-4
+    unc_features: str = "frozen"  # frozen: phi_u reads a copy of the grid taken at the stage switch | live
     var_bound: float = 3.0  # beta_f <= var_bound x the current scale cap (fields.fieldset.variance_cap); 0: off
     color_hidden: int = 256
     color_layers: int = 4
@@ -95,6 +99,7 @@ class ProposalConfig:
 @dataclass
 class RenderConfig:
     n_mc: int = 10
+    mc_colors: str = "per_draw"  # per_draw: c_n from the n-th draw's normal (paper) | mean: one colour for all draws
     density_stage1: str = "volsdf"  # volsdf | tuvr | neus
     density_stage2: str = "tuvr"
     fprime_min: float = 0.1  # |f'| clamp from below in TUVR
@@ -116,6 +121,7 @@ class LossConfig:
     bias_ramp_frac: float = 10_000 / 300_000
     bias_kinds: tuple = ("object", "indoor", "outdoor")  # scene kinds that use it (the cpu profile drops indoor)
     bias_eps: float = 5e-4
+    bias_t: str = "argmax"  # the ray's surface point t* of the bias loss: argmax of the weights (NeuRodin) | median
     smooth: float = 0.005
     smooth_eps: float = 0.01
     smooth_points: int = 4096
@@ -146,9 +152,8 @@ class ScheduleConfig:
     bg_lr: tuple = (1e-2, 1e-4)
     prop_decay_at: tuple = (0.5, 0.75, 0.9)
     prop_decay_factor: float = 1.0 / 3.0
-    s_start: float = 0.1  # global scale schedule s_sched (caps s_u from above)
-    s_end: float = 1e-3
-    s_anneal_frac: float = 0.5
+    s_start: float = 0.1  # s_u's initial value (and a learned global scale's)
+    s_bound_ends: tuple = (0.01, 3e-4)  # the scale bound's end value in stage 1 and stage 2 (schedules.s_bound)
     s_learned: bool = False  # VolSDF / NeuS: one learnable global scale instead of the schedule
     coarse_to_fine: bool = False  # Neuralangelo level activation
     c2f_levels_start: int = 4
@@ -199,6 +204,8 @@ class Config:
     def from_dict(d: dict[str, Any]) -> "Config":
         cfg = Config()
         for key, value in _flatten(d).items():
+            if key in RETIRED_KEYS:
+                continue
             _set(cfg, key, value, source="config.json")
         return cfg
 
@@ -218,7 +225,7 @@ def _apply_cpu(cfg: Config) -> None:
     p.samples, p.finest, p.n_final, p.log2_table = (64, 32), (64, 128), 32, 14
     s = cfg.schedule
     s.lr, s.decay, s.exp_final, s.warmup_frac = 1e-2, "exp", 0.05, 0.02
-    s.s_start, s.s_end, s.s_anneal_frac = 0.1, 8e-3, 0.4
+    s.s_bound_ends = (0.01, 8e-3)
     t = cfg.train
     t.iters, t.num_step_max, t.num_step_min, t.num_taps = 3500, 0.02, 1.0 / (4 * 256), 4
     t.ckpt_every, t.preview_every, t.log_every = 500, 700, 25
@@ -315,6 +322,12 @@ def validate_config(cfg: Config) -> None:
 
     if any(k not in KINDS for k in cfg.loss.bias_kinds):
         raise ConfigError(f"loss.bias_kinds must name scene kinds ({', '.join(KINDS)})")
+    if cfg.loss.bias_t not in ("argmax", "median"):
+        raise ConfigError("loss.bias_t must be argmax or median")
+    if cfg.render.mc_colors not in ("per_draw", "mean"):
+        raise ConfigError("render.mc_colors must be per_draw or mean")
+    if cfg.model.unc_features not in ("frozen", "live"):
+        raise ConfigError("model.unc_features must be frozen or live")
     if cfg.render.background not in BACKGROUNDS:
         raise ConfigError(f"render.background must be one of {', '.join(BACKGROUNDS)}")
     if len(cfg.render.bg_init) not in (0, 3):
@@ -328,6 +341,8 @@ def validate_config(cfg: Config) -> None:
             raise ConfigError(f"train.{k} must be numerical or analytic")
     if cfg.render.n_mc < 2 and cfg.model.uncertainty:
         raise ConfigError("render.n_mc must be at least 2 (the sample variance needs two draws)")
+    if len(cfg.schedule.s_bound_ends) not in (1, 2) or min(cfg.schedule.s_bound_ends, default=0) <= 0:
+        raise ConfigError("schedule.s_bound_ends must be one or two positive numbers (stage 1, stage 2)")
     if cfg.train.rays <= 0 or cfg.train.iters <= 0:
         raise ConfigError("train.rays and train.iters must be positive")
     if cfg.train.downscale < 0 or cfg.train.max_side < 0:

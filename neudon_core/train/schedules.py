@@ -29,11 +29,46 @@ def proposal_lr(cfg, step: int) -> float:
     return cfg.proposal.lr * s.prop_decay_factor ** sum(p >= a for a in s.prop_decay_at)
 
 
-def s_sched(cfg, step: int) -> float:
-    """Global scale cap: exponential anneal s_start -> s_end over the first s_anneal_frac of the run."""
-    s = cfg.schedule
-    t = min(1.0, _progress(cfg, step) / max(s.s_anneal_frac, 1e-9))
-    return s.s_start * (s.s_end / s.s_start) ** t
+BOUND_SHAPE = math.log(10.0)  # the bound is 10x its end value at the middle of its stage (profiles keep it)
+
+
+def s_bound(cfg, step: int) -> float:
+    """Upper bound of the scale, s = min(s_u, bound) (supp., "scale parameter visualisation").
+
+    In each stage it falls exponentially from infinity to that stage's end value (stage 1: 0.01, stage 2:
+    3e-4 at the paper profile): bound = end * exp(BOUND_SHAPE * (1/p - 1)), p in (0, 1] the progress through
+    the stage. Why from infinity: a bound that starts at s_u's own initial value caps every sample from the
+    first step, so phi_s gets no gradient and the uncertainty-aware scale is a no-op. Presets with one
+    learned global scale (VolSDF, NeuS, Neuralangelo) have no bound.
+    """
+    if cfg.schedule.s_learned:
+        return math.inf
+    from .stages import switch_step
+
+    sw, n = switch_step(cfg), max(cfg.train.iters, 1)
+    ends = cfg.schedule.s_bound_ends
+    start, length, end = (0, sw, ends[0]) if step < sw else (sw, n - sw, ends[-1])
+    p = min(max(step - start + 1, 1) / max(length, 1), 1.0)
+    e = BOUND_SHAPE * (1.0 / p - 1.0)
+    return math.inf if e > 60.0 else end * math.exp(e)
+
+
+def scale_ref(cfg, step: int) -> float:
+    """A finite stand-in for the scale at `step`: the bound, never above s_u's initial value.
+
+    For what needs a length on the density's scale (the variance bound, the IDR mask loss' sharpness)
+    while the bound itself is still infinite.
+    """
+    return min(s_bound(cfg, step), cfg.schedule.s_start)
+
+
+def var_cap(cfg, step: int) -> float:
+    """The bound on beta_f^2 at `step` (fields.fieldset.variance_cap): it follows the scale through stage 1
+    and keeps its stage-1 end value in stage 2, where phi_u is frozen (its output must not move either)."""
+    from ..fields.fieldset import variance_cap
+    from .stages import switch_step
+
+    return variance_cap(cfg.model.var_bound, scale_ref(cfg, min(step, switch_step(cfg) - 1)))
 
 
 def bias_weight(cfg, step: int, kind: str) -> float:

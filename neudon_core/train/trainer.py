@@ -19,7 +19,7 @@ from .. import runs
 from ..atomic import write_json, write_text
 from ..device import pick_device
 from ..errors import InputError, TrainingError
-from ..fields.fieldset import FieldSet, variance_cap
+from ..fields.fieldset import FieldSet
 from ..progress import console, make_progress
 from ..render.renderer import RenderState, render_rays
 from ..scene.model import Scene
@@ -81,12 +81,10 @@ class Trainer:
         if stage == self.stage:
             return
         self.stage = stage
-        frozen = stage_settings(self.cfg, stage)["uncertainty_frozen"]
-        if self.fields.uncertainty is not None:
-            self.fields.uncertainty.requires_grad_(not frozen)
-            if frozen:
-                for p in self.fields.uncertainty.parameters():
-                    p.grad = None
+        if stage_settings(self.cfg, stage)["uncertainty_frozen"]:
+            self.fields.freeze_uncertainty()
+        elif self.fields.uncertainty is not None:
+            self.fields.uncertainty.requires_grad_(True)
 
     def render_state(self, step: int, training: bool = True) -> RenderState:
         cfg = self.cfg
@@ -97,11 +95,11 @@ class Trainer:
             fixed = max(2.0 / (cfg.grid.base_res * S.grid_growth(cfg) ** (n - 1)), cfg.train.num_step_min)
         return RenderState(
             stage=stage_at(cfg, step), density=set_["density"], grad_mode=set_["grad_mode"],
-            s_sched=S.s_sched(cfg, step), mc=training and set_["nll"] > 0, training=training,
+            s_bound=S.s_bound(cfg, step), mc=training and set_["nll"] > 0, training=training,
             num_step_max=cfg.train.num_step_max, num_step_min=cfg.train.num_step_min, num_step_fixed=fixed,
             laplacian=training and cfg.loss.curvature > 0 and set_["grad_mode"] == "numerical",
             fprime_min=cfg.render.fprime_min, n_mc=cfg.render.n_mc, s_learned=cfg.schedule.s_learned,
-            num_taps=cfg.train.num_taps, var_cap=variance_cap(cfg.model.var_bound, S.s_sched(cfg, step)))
+            num_taps=cfg.train.num_taps, var_cap=S.var_cap(cfg, step))
 
     def set_lrs(self, step: int) -> dict[str, float]:
         lrs = {"fg": S.fg_lr(self.cfg, step), "bg": S.bg_lr(self.cfg, step), "prop": S.proposal_lr(self.cfg, step)}
@@ -130,7 +128,8 @@ class Trainer:
         if st["bias"]:
             wb = S.bias_weight(cfg, step, self.scene.kind)
             if wb > 0:
-                xb = o + d * (out["t_star"].detach() + lc.bias_eps)[:, None]
+                t_star = out["t_median"] if lc.bias_t == "median" else out["t_star"].detach()
+                xb = o + d * (t_star + lc.bias_eps)[:, None]
                 fb = self.fields.geometry.sdf(xb)
                 if valid is None and self.scene.kind == "object":
                     valid = out["acc"].detach() > 0.5
@@ -148,7 +147,7 @@ class Trainer:
         if lc.mask > 0 and "mask" in batch:
             if lc.mask_kind == "sdf":
                 f_rays = out["f"].reshape(out["weights"].shape)
-                parts["mask"] = (lc.mask, L.mask_sdf_bce(f_rays, batch["mask"], S.s_sched(cfg, step)))
+                parts["mask"] = (lc.mask, L.mask_sdf_bce(f_rays, batch["mask"], S.scale_ref(cfg, step)))
             else:
                 parts["mask"] = (lc.mask, L.mask_bce(out["acc"], batch["mask"]))
         total = sum(w * v for w, v in parts.values())
@@ -168,7 +167,7 @@ class Trainer:
         w = None
         if adaptive and self.fields.uncertainty is not None and out["var"] is not None:
             with torch.no_grad():
-                v = self.fields.variance(x, feats, variance_cap(self.cfg.model.var_bound, S.s_sched(self.cfg, self.step_i)))
+                v = self.fields.variance(x, feats, S.var_cap(self.cfg, self.step_i))
             w = L.adaptive_weights(v, lc.mu, lc.eta, lc.k, lc.tau, ref=out["var"])
         return L.smoothness(n0, F.normalize(g1, dim=-1), w)
 
@@ -205,8 +204,12 @@ class Trainer:
         rec["loss"] = float(total.detach())
         rec.update({k: float(v.detach()) for k, v in parts.items()})
         rec.update({f"lr_{k}": v for k, v in lrs.items()})
-        rec["s_sched"] = st.s_sched
+        rec["s_bound"] = st.s_bound if math.isfinite(st.s_bound) else None
         rec["s_mean"] = float(out["scale"].detach().mean())
+        if "mc_share" in out:
+            rec["mc_share"] = float(out["mc_share"])  # share of samples with per-draw Monte Carlo colours
+        if "s_free" in out:
+            rec["s_free"] = float(out["s_free"])  # share of samples with s_u below the bound (phi_s has gradient)
         rec["acc_mean"] = float(out["acc"].detach().mean())
         if st.var_cap > 0 and out["var"] is not None:
             rec["var_cap"] = st.var_cap

@@ -1,0 +1,252 @@
+"""The uncertainty modules as the paper has them: the scale bound per stage, per-draw Monte Carlo colours,
+phi_u frozen with its inputs in stage 2, and the mesh's variance in world units."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+from neudon_core.render.renderer import RenderState, render_rays
+from neudon_core.scene.model import Scene
+from neudon_core.train import resolve_config
+from neudon_core.train import schedules as S
+from neudon_core.train.stages import switch_step
+from neudon_core.train.trainer import Trainer
+
+TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
+        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
+        "train.log_every=5", "train.preview_every=0", "train.eval_views=0", "train.ckpt_every=20", "train.chunk=512"]
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory) -> Path:
+    from neudon_core.scene.synthetic import generate_scene
+
+    out = tmp_path_factory.mktemp("unc") / "scene"
+    generate_scene(out, kind="object", n_views=6, width=24, height=24, spp=1, mesh_resolution=48, progress=False,
+                   test_every=3)
+    return out
+
+
+# ---- the scale bound ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("profile", ["paper", "cpu"])
+def test_scale_bound_falls_from_infinity_in_each_stage(profile):
+    cfg = resolve_config("neudonatello", profile, 1000)
+    sw, n = switch_step(cfg), cfg.train.iters
+    end1, end2 = cfg.schedule.s_bound_ends
+    b = [S.s_bound(cfg, k) for k in range(n)]
+    assert b[0] > 1e6 and b[sw] > 1e6  # infinite (or astronomically large) at the start of both stages
+    assert b[sw - 1] == pytest.approx(end1) and b[n - 1] == pytest.approx(end2)
+    assert all(x >= y for x, y in zip(b[: sw - 1], b[1:sw]))  # falls through stage 1
+    assert all(x >= y for x, y in zip(b[sw : n - 1], b[sw + 1 :]))  # and again through stage 2
+    # the bound passes s_u's initial value only past the first quarter of a stage: phi_s is free before
+    assert b[sw // 4] > cfg.schedule.s_start
+
+
+def test_profiles_change_only_the_bound_ends_and_lengths():
+    paper, cpu = resolve_config("neudonatello", "paper"), resolve_config("neudonatello", "cpu")
+    assert paper.schedule.s_bound_ends == (0.01, 3e-4)
+    for frac in (0.3, 0.6, 0.9):  # same shape: bound / end at the same progress through the stage
+        kp, kc = int(frac * switch_step(paper)), int(frac * switch_step(cpu))
+        rp = S.s_bound(paper, kp) / paper.schedule.s_bound_ends[0]
+        rc = S.s_bound(cpu, kc) / cpu.schedule.s_bound_ends[0]
+        assert rp == pytest.approx(rc, rel=2e-2)
+
+
+def test_learned_global_scale_has_no_bound():
+    assert math.isinf(S.s_bound(resolve_config("neus", "cpu", 100), 50))
+
+
+def test_phi_s_gets_gradient_and_samples_sit_below_the_bound(scene_dir):
+    cfg = resolve_config("neudonatello", "cpu", 100, TINY)
+    tr = Trainer(Scene.load(scene_dir), cfg, torch.device("cpu"))
+    rec = tr.step()
+    g = tr.fields.scale.lin.weight.grad
+    assert g is not None and float(g.abs().sum()) > 0
+    assert rec["s_free"] == 1.0 and rec["s_bound"] is None  # infinite bound: every sample free
+    tr.step_i = switch_step(cfg) - 1  # the end of stage 1: the bound binds most samples
+    rec = tr.step()
+    assert rec["s_bound"] == pytest.approx(0.01) and rec["s_free"] < 1.0
+
+
+# ---- Monte Carlo colours from the draws' normals --------------------------------------------------------
+
+class _ShadedAlbedo(nn.Module):
+    """Constant albedo, Lambertian shading by the normal: colour varies only with the normal."""
+
+    light = torch.tensor([0.6, 0.0, -0.8])
+
+    def forward(self, x, z, normal, view_dir, ids):
+        shade = (0.5 + 0.5 * (normal @ self.light)).clamp(0, 1)
+        return 0.7 * shade[:, None].expand(-1, 3)
+
+    def forward_draws(self, x, z, normal, normals_n, view_dir, ids):
+        shade = (0.5 + 0.5 * (normals_n @ self.light)).clamp(0, 1)
+        return 0.7 * shade[..., None].expand(*normals_n.shape[:2], 3)
+
+
+class _VaryingVariance(nn.Module):
+    """beta_f^2 = k (1.5 + x_0)^2: spatially varying, so grad beta_f is k-proportional (and nonzero)."""
+
+    def __init__(self, k: float):
+        super().__init__()
+        self.k = k
+
+    def forward(self, x, feats):
+        return self.k * (1.5 + x[:, 0]) ** 2 + 1e-12
+
+
+def _plane_fields(colors: str):
+    """The wall z = 0 seen from z = -2 (f = -z): one normal everywhere, so only the draws' normals can
+    change a constant-albedo colour."""
+    from neudon_core.fields.fieldset import FieldSet
+    from neudon_core.fields.geometry import GeometryNet
+
+    class Plane(GeometryNet):
+        def forward(self, x):
+            return -x[:, 2], torch.zeros(x.shape[0], self.z_dim), self.grid(x)
+
+        def sdf_and_features(self, x):
+            return -x[:, 2], self.grid(x)
+
+    cfg = resolve_config("neudonatello", "cpu", 100, TINY + ["proposal.enabled=false", "proposal.n_final=64",
+                                                            f"render.mc_colors={colors}"])
+    fields = FieldSet(cfg, 1, "object")
+    fields.geometry = Plane(fields.geometry.grid.cfg, hidden=16, z_dim=16)
+    fields.color = _ShadedAlbedo()
+    return fields, cfg
+
+
+def _beta_c(fields, cfg, st) -> float:
+    torch.manual_seed(1)
+    o = torch.tensor([[0.0, 0.0, -2.0]]) + 0.2 * torch.randn(64, 3) * torch.tensor([1.0, 1.0, 0.0])
+    d = torch.nn.functional.normalize(torch.tensor([[0.0, 0.0, 1.0]]) + 0.05 * torch.randn(64, 3), dim=-1)
+    near, far = torch.full((64,), 1.5), torch.full((64,), 3.0)
+    with torch.no_grad():
+        out = render_rays(fields, o, d, near, far, None, st, cfg)
+    return float(out["rgb_var"].mean())
+
+
+@pytest.mark.parametrize("colors", ["per_draw", "mean"])
+def test_mc_colour_variance_sees_constant_albedo_only_with_per_draw_normals(colors):
+    fields, cfg = _plane_fields(colors)
+    st = RenderState(mc=True, s_bound=0.01, training=False, num_step_min=1e-3, num_taps=4, n_mc=64)
+    vals = []
+    for k in (1e-6, 1e-5, 1e-4):
+        fields.uncertainty = _VaryingVariance(k)
+        vals.append(_beta_c(fields, cfg, st))
+    if colors == "per_draw":  # beta_C^2 ~ (0.7 * 0.5 * 0.6)^2 k: grows with beta_f^2
+        assert vals[0] > 0 and vals[0] < vals[1] < vals[2], vals
+        assert 3 < vals[1] / vals[0] < 30 and 3 < vals[2] / vals[1] < 30, vals
+    else:  # the mean field's colour for every draw: a constant-albedo wall leaves beta_C ~ 0
+        assert max(vals) < 1e-9, vals
+
+
+def test_colour_draws_equal_full_forwards():
+    from neudon_core.fields.color import ColorNet
+
+    torch.manual_seed(0)
+    net = ColorNet(8, 3, hidden=16, layers=2, appearance_dim=4, dir_freq=2)
+    x, z, d = torch.randn(5, 3), torch.randn(5, 8), torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
+    n0 = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
+    nd = torch.nn.functional.normalize(n0[:, None] + 0.3 * torch.randn(5, 4, 3), dim=-1)
+    ids = torch.tensor([0, 1, 2, 1, 0])
+    got = net.forward_draws(x, z, n0, nd, d, ids)
+    want = torch.stack([net(x, z, nd[:, j], d, ids) for j in range(4)], 1)
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-5)
+
+
+# ---- stage 2 freezes phi_u and the features it reads ------------------------------------------------------
+
+def test_stage_switch_freezes_phi_u_and_its_features(scene_dir):
+    cfg = resolve_config("neudonatello", "cpu", 12, TINY)
+    tr = Trainer(Scene.load(scene_dir), cfg, torch.device("cpu"))
+    f = tr.fields
+    x = torch.rand(256, 3) - 0.5
+    for _ in range(switch_step(cfg)):
+        tr.step()
+    assert not bool(f.unc_frozen)
+    tr.step()  # first stage-2 step: phi_u frozen, the copy taken
+    assert bool(f.unc_frozen) and not any(p.requires_grad for p in f.uncertainty.parameters())
+    with torch.no_grad():
+        v0 = f.variance(x, f.geometry(x)[2]).clone()
+        u0 = {k: v.clone() for k, v in f.uncertainty.state_dict().items()}
+    table0 = f.geometry.grid.state_dict()
+    table0 = {k: v.clone() for k, v in table0.items()}
+    for _ in range(4):
+        tr.step()
+    moved = max(float((table0[k] - v).abs().max()) for k, v in f.geometry.grid.state_dict().items())
+    assert moved > 0  # the geometry grid keeps training in stage 2
+    with torch.no_grad():
+        v1 = f.variance(x, f.geometry(x)[2])
+    assert all(torch.equal(u0[k], v) for k, v in f.uncertainty.state_dict().items())
+    torch.testing.assert_close(v1, v0)  # so phi_u's output does not move either
+
+
+def test_live_features_option_and_old_checkpoints_load():
+    from neudon_core.fields.fieldset import FieldSet
+
+    cfg = resolve_config("neudonatello", "cpu", 100, TINY + ["model.unc_features=live"])
+    assert FieldSet(cfg, 2, "object").unc_grid is None
+    cfg = resolve_config("neudonatello", "cpu", 100, TINY)
+    a = FieldSet(cfg, 2, "object")
+    old = {k: v for k, v in a.state_dict().items() if not k.startswith("unc_grid.") and k != "unc_frozen"}
+    b = FieldSet(cfg, 2, "object")
+    b.load_state_dict(old)  # a run from before the copy existed reads the grid live
+    assert not bool(b.unc_frozen)
+
+
+# ---- the mesh's variance ---------------------------------------------------------------------------------
+
+def test_mesh_variance_is_written_in_world_units():
+    import numpy as np
+
+    from neudon_core.mesh.runs import world_variance
+
+    v = np.array([1e-4, 4e-4], dtype=np.float32)
+    # normalised = (world - c) * scale: a world length is 1/scale normalised lengths
+    np.testing.assert_allclose(world_variance(v, 0.5), v * 4.0, rtol=1e-6)
+
+
+# ---- the diagnostics ---------------------------------------------------------------------------------
+
+def test_spearman_and_part_labels():
+    import numpy as np
+
+    from neudon_core.bench.uncertainty import spearman, textureless_labels
+
+    x = np.arange(20.0)
+    assert spearman(x, x**3) == pytest.approx(1.0) and spearman(x, -x) == pytest.approx(-1.0)
+    assert spearman(x, np.ones(20)) is None
+    # the room: a wall point (normal along x) is plain, a floor point (normal +z) has planks
+    from neudon_core.scene.synthetic_geometry import ROOM_HI, ROOM_LO
+
+    lo, hi = np.asarray(ROOM_LO), np.asarray(ROOM_HI)
+    mid = 0.5 * (lo + hi)
+    wall = np.array([[lo[0], mid[1], mid[2] + 0.3 * (hi[2] - mid[2])]])
+    floor = np.array([[mid[0] + 0.05, lo[1] + 0.1, lo[2]]])
+    lab = textureless_labels("room", np.r_[wall, floor], np.array([[1.0, 0, 0], [0, 0, 1.0]]))
+    assert lab.tolist() == [True, False]
+    assert textureless_labels("dtu", wall, wall) is None
+
+
+@pytest.mark.e2e
+def test_bench_uncertainty_on_a_tiny_meshed_run(scene_dir, tmp_path):
+    from neudon_core.bench.uncertainty import UncertaintyBenchConfig, run_uncertainty_bench
+    from neudon_core.mesh.runs import mesh_run
+    from neudon_core.train import fit
+
+    run = tmp_path / "run"
+    fit(scene_dir, run, resolve_config("neudonatello", "cpu", 16, TINY), show_progress=False)
+    mesh_run(run, progress=False, res=48)
+    rep = run_uncertainty_bench(UncertaintyBenchConfig(run=run, views=1, width=24))
+    assert rep["vertices"] > 0 and rep["spearman_var_error"] is not None
+    assert {p["part"] for p in rep["parts"]} <= {"textured", "textureless"} and rep["parts"]
+    assert [s["stage"] for s in rep["stages"]] == [1, 2] and rep["stages"][0]["s_free"] is not None
+    assert len(rep["views"]) == 1 and Path(rep["views"][0]["picture"]).is_file()
+    assert (Path(rep["out"]) / "uncertainty.json").is_file()
