@@ -30,3 +30,32 @@ def test_tiny_bench_runs_caches_and_rebuilds(tmp_path):
     # other settings do not reuse the cached entry
     r3 = run_quality_bench(QualityBenchConfig(presets=("baseline",), cached_only=True, **{**base, "res": 48}))
     assert r3["entries"][0].get("missing")
+
+
+def test_seeds_repeat_baseline_and_neudonatello_and_report_mean_and_spread(tmp_path):
+    from neudon_core.bench.quality import entry_config, ladder_comparison, plan, seed_rows
+
+    cfg = QualityBenchConfig(scenes=("room",), presets=("baseline", "neudonatello", "n"), nmc=(), seeds=3,
+                             out=tmp_path)
+    keys = {e.key: e for e in plan(cfg)}
+    assert {"room-baseline-seed1", "room-baseline-seed2", "room-neudonatello-seed2"} <= set(keys)
+    assert not any(k.startswith("room-n-seed") for k in keys)  # other rungs: one seed
+    assert entry_config(cfg, keys["room-baseline-seed2"]).train.seed == 2
+    assert entry_config(cfg, keys["room-baseline"]).train.seed == 0
+    res = [{"scene": "room", "preset": p, "group": g, "metrics": {"f1@0.01": f, "f1@0.005": f, "chamfer": 0.1}}
+           for p, g, f in (("baseline", "ladder", 0.30), ("baseline", "seed", 0.32), ("neudonatello", "ladder", 0.34),
+                           ("neudonatello", "seed", 0.36))]
+    (c,) = ladder_comparison(res)
+    assert c["f1@0.01"]["delta"] == pytest.approx(0.04) and c["seeds"] == {"baseline": 2, "neudonatello": 2}
+    assert c["f1@0.01"]["baseline_std"] == pytest.approx(0.01414, rel=1e-3)
+    heads, rows = seed_rows({"entries": res})
+    assert rows[0][:3] == ["room", "baseline", "2"] and "±" in rows[0][3]
+
+
+def test_bad_seeds_and_realism_are_refused(tmp_path):
+    from neudon_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--seeds"):
+        QualityBenchConfig(seeds=0, out=tmp_path).validate()
+    with pytest.raises(ConfigError, match="--realism"):
+        QualityBenchConfig(realism="grainy", out=tmp_path).validate()

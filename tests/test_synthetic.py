@@ -243,3 +243,22 @@ def test_default_scene_end_to_end(tmp_path, kind):
     renders = render_views(scene)
     for i, r in enumerate(renders):
         assert np.abs(scene.load_image(i) - r).max() < TOL, f"view {i}"
+
+
+def test_realistic_option_adds_noise_exposure_and_highlights(tmp_path):
+    from neudon_core.scene.images import read_rgb
+    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.scene.synthetic_render import REALISTIC
+
+    kw = dict(kind="object", n_views=3, width=40, height=40, spp=1, mesh_resolution=48, progress=False)
+    clean = generate_scene(tmp_path / "clean", **kw)
+    real = generate_scene(tmp_path / "real", realism="realistic", **kw)
+    assert real.source["synthetic"]["realism"]["noise"] == REALISTIC.noise
+    assert clean.source["synthetic"]["realism"]["noise"] == 0.0
+    a, b = read_rgb(tmp_path / "clean/images/001.png"), read_rgb(tmp_path / "real/images/001.png")
+    diff = (b - a)[(a > 0.05).all(-1) & (a < 0.95).all(-1)]  # away from clipping
+    assert 0.005 < float(diff.std()) < 0.2  # noise and exposure, not a different picture
+    # the same seed draws the same photo effects: the generator stays deterministic
+    again = generate_scene(tmp_path / "again", realism="realistic", **kw)
+    assert (read_rgb(tmp_path / "again/images/001.png") == b).all()
+    assert again.source["synthetic"] == real.source["synthetic"]

@@ -21,8 +21,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                    "(Acc, Comp, Chamfer, P, R, F1, AUSE) plus the N_mc sweep; resumable, ~hours on 2 cores.")
     def bench_quality_cmd(
         out: Path = typer.Option(Path("bench-quality"), "-o", "--out", help="working folder (scenes, runs, cached results)"),
-        scenes: str = typer.Option("object,room", "--scenes", help="built-in scenes: object, room"),
-        presets: str = typer.Option("baseline,n,na,neudonatello,volsdf,neus,neuralangelo", "--presets"),
+        scenes: str = typer.Option("object,room,icl", "--scenes", help="object, room (built-in), icl (icl_livingroom1 from --data)"),
+        seeds: int = typer.Option(1, "--seeds", help="training seeds of baseline and neudonatello (mean and spread)"),
+        realism: str = typer.Option("realistic", "--realism", help="built-in scenes: realistic (noise, exposure, "
+                                    "white balance, highlights) | clean"),
+        data: Path = typer.Option(Path("../shared/data"), "--data", help="folder holding icl_livingroom1/"),
+        presets: str = typer.Option("baseline,n,na,neudonatello,position,position+direction,volsdf,neus,neuralangelo", "--presets"),
         nmc: str = typer.Option("3,5,10,20", "--nmc", help="N_mc values swept on neudonatello ('' for none)"),
         iters: Optional[int] = typer.Option(None, "--iters", help="iterations per entry [default: the profile's]"),
         profile: str = typer.Option("cpu", "--profile", help="cpu | paper"),
@@ -46,7 +50,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         except ValueError:
             raise ConfigError(f"--nmc: expected comma-separated integers, got {nmc!r}") from None
         cfg = QualityBenchConfig(scenes=_csv(scenes), presets=_csv(presets), nmc=nmc_t, iters=iters, profile=profile,
-                                 res=res, views=views, size=size, seed=seed, out=out, device=device, overrides=list(set_),
+                                 res=res, views=views, size=size, seed=seed, seeds=seeds, realism=realism, data=data,
+                                 out=out, device=device, overrides=list(set_),
                                  cached_only=cached)
         command = "neudon " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         report = run_quality_bench(cfg, command=command)
@@ -56,7 +61,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             f = c["f1@0.01"]
             if f["delta"] is not None:
                 verdict = "beats" if f["delta"] > 0 else "does not beat"
-                console.print(f"{c['scene']}: neudonatello {verdict} baseline (F1@0.01 {f['baseline']:.3f} -> {f['neudonatello']:.3f})")
+                console.print(f"{c['scene']}: neudonatello {verdict} baseline (F1@0.01 {f['baseline']:.3f} -> "
+                              f"{f['neudonatello']:.3f}, means over {c['seeds']['baseline']} / {c['seeds']['neudonatello']} seeds)")
         console.print(f"wrote {out / 'quality.json'}")
         if markdown is not None:
             replace_section(markdown, MD_SECTION, markdown_section(report), title="neudon benchmarks")

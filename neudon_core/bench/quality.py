@@ -22,10 +22,12 @@ from ..errors import ConfigError, NeudonError
 from ..progress import console
 
 LADDER = ("baseline", "n", "na", "neudonatello")
+CONDITIONINGS = ("position", "position+direction")  # the scale ablation (neudonatello conditions on all three)
 SEED_BASELINES = ("volsdf", "neus", "neuralangelo")
-DEFAULT_PRESETS = LADDER + SEED_BASELINES
+DEFAULT_PRESETS = LADDER + CONDITIONINGS + SEED_BASELINES
 DEFAULT_NMC = (3, 5, 10, 20)
-SCENE_KINDS = ("object", "room")
+SCENE_KINDS = ("object", "room", "icl")  # icl: ../shared/data/icl_livingroom1, scored against its point reference
+SEEDED = ("baseline", "neudonatello")  # the presets `--seeds K` repeats
 MD_SECTION = "bench-quality"
 
 
@@ -40,6 +42,9 @@ class QualityBenchConfig:
     views: int | None = None
     size: int | None = None
     seed: int = 0
+    seeds: int = 1  # training seeds of `baseline` and `neudonatello` (0 .. seeds-1; the other presets: seed 0)
+    realism: str = "realistic"  # the built-in scenes' photo effects: realistic | clean (scene.synthetic_render)
+    data: Path = Path("../shared/data")  # where icl_livingroom1 lies
     out: Path = Path("bench-quality")
     device: str | None = None
     overrides: list[str] = field(default_factory=list)
@@ -61,6 +66,12 @@ class QualityBenchConfig:
             raise ConfigError("nothing to run: give at least one scene and one preset or N_mc value")
         if self.res < 16:
             raise ConfigError(f"--res must be at least 16, got {self.res}")
+        if self.seeds < 1:
+            raise ConfigError(f"--seeds must be at least 1, got {self.seeds}")
+        from ..scene.synthetic_render import REALISM
+
+        if self.realism not in REALISM:
+            raise ConfigError(f"--realism must be one of {', '.join(REALISM)}, got {self.realism!r}")
 
 
 @dataclass(frozen=True)
@@ -69,7 +80,8 @@ class Entry:
     scene: str
     preset: str
     n_mc: int | None  # None: the preset's own value
-    group: str  # "ladder" | "baseline" | "nmc"
+    group: str  # "ladder" | "baseline" | "nmc" | "seed"
+    train_seed: int = 0
 
 
 def plan(cfg: QualityBenchConfig) -> list[Entry]:
@@ -85,6 +97,10 @@ def plan(cfg: QualityBenchConfig) -> list[Entry]:
         for k in cfg.nmc:
             key = f"{s}-neudonatello" if k == default_nmc else f"{s}-neudonatello-nmc{k}"
             out.setdefault(key, Entry(key, s, "neudonatello", None if k == default_nmc else k, "nmc" if k != default_nmc else "ladder"))
+        for p in SEEDED:
+            if p in cfg.presets:
+                for k in range(1, cfg.seeds):
+                    out.setdefault(f"{s}-{p}-seed{k}", Entry(f"{s}-{p}-seed{k}", s, p, None, "seed", k))
     return list(out.values())
 
 
@@ -92,26 +108,48 @@ def entry_config(cfg: QualityBenchConfig, e: Entry):
     from ..train.config import resolve_config
 
     ov = list(cfg.overrides) + ([f"render.n_mc={e.n_mc}"] if e.n_mc is not None else [])
+    ov += [f"train.seed={e.train_seed}"] if e.train_seed else []
     return resolve_config(e.preset, cfg.profile, cfg.iters, ov)
 
 
 def _signature(cfg: QualityBenchConfig, tcfg) -> dict[str, Any]:
-    return {"train_config": tcfg.to_dict(), "res": cfg.res, "views": cfg.views, "size": cfg.size, "seed": cfg.seed}
+    return {"train_config": tcfg.to_dict(), "res": cfg.res, "views": cfg.views, "size": cfg.size, "seed": cfg.seed,
+            "realism": cfg.realism}
 
 
 def _scene_dir(cfg: QualityBenchConfig, kind: str) -> Path:
     from ..scene.model import SCENE_FILE
     from ..scene.synthetic import generate_scene
 
-    d = Path(cfg.out) / "scenes" / kind
+    if kind == "icl":
+        return _icl_scene(cfg)
+    d = Path(cfg.out) / "scenes" / (kind if cfg.realism == "clean" else f"{kind}-{cfg.realism}")
     marker = d / "bench-scene.json"
-    want = {"kind": kind, "views": cfg.views, "size": cfg.size, "seed": cfg.seed}
+    want = {"kind": kind, "views": cfg.views, "size": cfg.size, "seed": cfg.seed, "realism": cfg.realism}
     if (d / SCENE_FILE).is_file() and marker.is_file() and json.loads(marker.read_text()) == want:
         return d
-    console.print(f"generating the synthetic {kind} scene in {d}")
-    generate_scene(d, kind, n_views=cfg.views, width=cfg.size, height=cfg.size, seed=cfg.seed)
+    console.print(f"generating the synthetic {kind} scene ({cfg.realism}) in {d}")
+    generate_scene(d, kind, n_views=cfg.views, width=cfg.size, height=cfg.size, seed=cfg.seed, realism=cfg.realism)
     write_json(marker, want)
     return d
+
+
+def _icl_scene(cfg: QualityBenchConfig) -> Path:
+    """icl_livingroom1 through `prepare` (as bench real does), its reference_points.ply as the GT."""
+    from ..scene.model import Scene
+    from .real import capture, prepare_capture
+
+    c = capture("icl_livingroom1")
+    src = Path(cfg.data) / c.folder
+    ref = src / "reference_points.ply"
+    if not ref.is_file():
+        raise ConfigError(f"{ref}: not found (icl_livingroom1 needs its reference point cloud; --data DIR)")
+    scene_dir, _ = prepare_capture(c, Path(cfg.data), Path(cfg.out))
+    scene = Scene.load(scene_dir, check_files=False)
+    if scene.gt_mesh != str(ref.resolve()):
+        scene.gt_mesh = str(ref.resolve())
+        scene.save()
+    return scene_dir
 
 
 def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
@@ -198,18 +236,38 @@ def run_quality_bench(cfg: QualityBenchConfig, command: str = "neudon bench qual
     return report
 
 
+def seed_groups(results: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """(scene, preset) -> the finished entries of every training seed of that preset (N_mc sweep excluded)."""
+    out: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in results:
+        if "metrics" in r and r.get("group") != "nmc":
+            out.setdefault((r["scene"], r["preset"]), []).append(r)
+    return out
+
+
+def mean_spread(vals: list[float | None]) -> tuple[float | None, float | None]:
+    """Mean and sample standard deviation (None with fewer than two values) of the values that exist."""
+    v = [float(x) for x in vals if x is not None]
+    if not v:
+        return None, None
+    m = sum(v) / len(v)
+    return m, (None if len(v) < 2 else (sum((x - m) ** 2 for x in v) / (len(v) - 1)) ** 0.5)
+
+
 def ladder_comparison(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per scene: F1 / Chamfer of `neudonatello` minus `baseline` (positive F1 = the paper's direction)."""
-    by = {(r["scene"], r["preset"], r.get("n_mc")): r for r in results if "metrics" in r and r.get("group") != "nmc"}
+    """Per scene: F1 / Chamfer of `neudonatello` minus `baseline`, means over their seeds (positive F1 =
+    the paper's direction), with each side's spread and seed count."""
+    groups = seed_groups(results)
     out = []
     for scene in sorted({r["scene"] for r in results}):
-        b = next((r for (s, p, _), r in by.items() if s == scene and p == "baseline"), None)
-        n = next((r for (s, p, _), r in by.items() if s == scene and p == "neudonatello"), None)
+        b, n = groups.get((scene, "baseline")), groups.get((scene, "neudonatello"))
         if b and n:
-            row = {"scene": scene}
+            row: dict[str, Any] = {"scene": scene, "seeds": {"baseline": len(b), "neudonatello": len(n)}}
             for k in ("f1@0.01", "f1@0.005", "chamfer"):
-                bv, nv = b["metrics"].get(k), n["metrics"].get(k)
-                row[k] = {"baseline": bv, "neudonatello": nv, "delta": None if bv is None or nv is None else nv - bv}
+                bm, bs = mean_spread([r["metrics"].get(k) for r in b])
+                nm, ns = mean_spread([r["metrics"].get(k) for r in n])
+                row[k] = {"baseline": bm, "neudonatello": nm, "delta": None if bm is None or nm is None else nm - bm,
+                          "baseline_std": bs, "neudonatello_std": ns}
             out.append(row)
     return out
 
@@ -241,7 +299,7 @@ def table_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]], list
             row = [r["scene"], r["preset"], *["—"] * len(COLUMNS), why]
         else:
             row = [r["scene"], r["preset"], *[fmt(m.get(k), d) for k, _, d in COLUMNS], _speed(r)]
-        if r.get("group") != "nmc":
+        if r.get("group") not in ("nmc", "seed"):
             main.append(row)
         if r.get("preset") == "neudonatello" and (r.get("group") == "nmc" or r.get("n_mc") in report["settings"]["nmc"]):
             nmc = r.get("n_mc") if r.get("n_mc") is not None else "?"
@@ -250,13 +308,35 @@ def table_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]], list
     return heads, main, ["scene", "N_mc", *heads[2:]], sweep
 
 
+SEED_COLUMNS = (("f1@0.01", "F1@0.01", 3), ("f1@0.005", "F1@0.005", 3), ("chamfer", "Chamfer", 4), ("ause", "AUSE", 3),
+                ("ause_random", "AUSE rnd", 3), ("psnr", "PSNR", 2))
+
+
+def seed_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Mean ± spread over training seeds for the presets with more than one finished seed."""
+    from ..report.markdown import fmt
+
+    heads = ["scene", "preset", "seeds", *[c[1] for c in SEED_COLUMNS]]
+    rows = []
+    for (scene, preset), rs in seed_groups(report["entries"]).items():
+        if len(rs) < 2:
+            continue
+        cells = []
+        for k, _, d in SEED_COLUMNS:
+            m, sd = mean_spread([r["metrics"].get(k) for r in rs])
+            cells.append("—" if m is None else f"{fmt(m, d)} ± {fmt(sd, d)}")
+        rows.append([scene, preset, str(len(rs)), *cells])
+    return heads, rows
+
+
 def rich_tables(report: dict[str, Any]):
     from rich.table import Table
 
     heads, main, sheads, sweep = table_rows(report)
+    seed_h, seed_r = seed_rows(report)
     out = []
     for title, h, rows in ((f"neudon bench quality ({report['settings']['profile']} profile, {report['settings']['iters_effective']} iters)", heads, main),
-                           ("N_mc sweep (neudonatello)", sheads, sweep)):
+                           ("N_mc sweep (neudonatello)", sheads, sweep), ("training seeds (mean ± spread)", seed_h, seed_r)):
         if not rows:
             continue
         t = Table(title=title)
@@ -278,7 +358,8 @@ def markdown_section(report: dict[str, Any], label: str = "") -> str:
              f"- Date: {report['date']}; machine: {machine_line(report['machine'])}.",
              f"- Command: `{report['command']}`",
              f"- Settings: `{s['profile']}` profile, {s['iters_effective']} iterations per entry, mesh res {s['res']}, "
-             f"scenes {', '.join(s['scenes'])}; distances in normalised units; "
+             f"scenes {', '.join(s['scenes'])} (built-in ones {s.get('realism', 'clean')}; icl: its point reference, "
+             "precision only where it has points); distances in normalised units; "
              + ("tables rebuilt from the finished entries cached in OUT/results (`--cached`; `s/it`: each entry's own training speed)."
                 if s.get("cached_only") else f"wall time {report['wall_s'] / 60:.1f} min."),
              "- Acc / Comp / Chamfer: mean distances (lower is better); P / R / F1 at the threshold (higher is better); "
@@ -286,6 +367,9 @@ def markdown_section(report: dict[str, Any], label: str = "") -> str:
              "", md_table(heads, main, 2)]
     if sweep:
         lines += ["", "N_mc sweep (`neudonatello`, Monte Carlo draws per sample point):", "", md_table(sheads, sweep, 2)]
+    seed_h, seed_r = seed_rows(report)
+    if seed_r:
+        lines += ["", "Training seeds (mean ± sample standard deviation):", "", md_table(seed_h, seed_r, 3)]
     comp = report.get("comparison") or []
     if comp:
         lines += ["", "`neudonatello` vs `baseline` (paper, ScanNet++: F1 0.591 -> 0.621):", ""]

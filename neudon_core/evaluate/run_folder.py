@@ -119,8 +119,23 @@ def evaluate_run(
         ts = list(RUN_THRESHOLDS) if frame == "normalized" else [t / norm.scale for t in RUN_THRESHOLDS]
     if frame == "normalized":
         pred, gt = pred.transformed(norm.to_normalized), gt.transformed(norm.to_normalized)
-    ev = evaluate_mesh_pair(pred, gt, ts, n_points, density, seed, uncertainty)
-    ev.metrics.info.update({"frame": frame, "run": str(run_dir), "pred": str(mp), "gt": str(gp), "protocol": "standard"})
+    if gt.is_mesh:
+        ev = evaluate_mesh_pair(pred, gt, ts, n_points, density, seed, uncertainty)
+        ev.metrics.info["protocol"] = "standard"
+    else:  # a fused depth scan: precision only where it has points (evaluate.point_reference)
+        from .point_reference import COVER_VOXEL, evaluate_point_reference
+
+        voxel = COVER_VOXEL if frame == "normalized" else COVER_VOXEL / norm.scale
+        m = evaluate_point_reference(pred, gt, check_threshold(ts[0]), n_points or 200_000, seed,
+                                     [check_threshold(t) for t in ts[1:]], voxel)
+        sp = None
+        if uncertainty:  # the vertices the precision side keeps
+            from .point_reference import covered_mask
+
+            cov = covered_mask(pred.vertices, gt.vertices, voxel)
+            sp = sparsification(pred.vertices[cov], variance_of(pred)[cov], gt, seed=seed)
+        ev = Evaluation(m, sp)
+    ev.metrics.info.update({"frame": frame, "run": str(run_dir), "pred": str(mp), "gt": str(gp)})
     ev.out_dir = run_dir / runs.EVAL
     return ev
 

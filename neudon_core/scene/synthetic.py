@@ -33,7 +33,7 @@ from .synthetic_geometry import (
     room_air_sdf,
     room_mesh,
 )
-from .synthetic_render import MeshRenderer, ShaderSpec
+from .synthetic_render import CLEAN, REALISM, MeshRenderer, Realism, ShaderSpec, photo_effects
 
 GT_MESH = "gt_mesh.ply"
 GENERATOR = "neudon-synthetic"
@@ -170,6 +170,21 @@ def _spec_from_scene(scene: Scene) -> tuple[ShaderSpec, int]:
     return spec, int(info["spp"])
 
 
+def _realism_of(scene: Scene) -> Realism:
+    r = scene.source.get("synthetic", {}).get("realism") or {}
+    return Realism(**r) if isinstance(r, dict) else CLEAN
+
+
+def resolve_realism(realism: Realism | str | None) -> Realism:
+    if realism is None:
+        return CLEAN
+    if isinstance(realism, Realism):
+        return realism
+    if realism not in REALISM:
+        raise ConfigError(f"unknown realism {realism!r} (expected one of {', '.join(REALISM)})")
+    return REALISM[realism]
+
+
 def render_views(
     mesh_or_scene,
     cameras: Sequence[Camera | Frame] | None = None,
@@ -184,11 +199,14 @@ def render_views(
     Returns float64 HxWx3 RGB in [0, 1] per camera (HxWx4 with the hit coverage as alpha when
     `with_alpha`). Given a Scene, its stored kind / spp / background are used and `cameras` defaults to
     all its frames. The shader's albedo frame is the kind's fixed world frame, not the scene's stored
-    normalisation, so the images depend on world positions only.
+    normalisation, so the images depend on world positions only. A realistic scene's highlights are
+    reproduced; its per-image noise, exposure and white balance are not.
     """
+    realism = CLEAN
     if isinstance(mesh_or_scene, Scene):
         scene = mesh_or_scene
         spec, spp = _spec_from_scene(scene)
+        realism = _realism_of(scene)
         mesh = load_gt_mesh(scene.gt_mesh_path())
         cameras = [f.camera for f in scene.frames] if cameras is None else cameras
     else:
@@ -199,7 +217,7 @@ def render_views(
         spp = DEFAULTS[k].spp if spp is None else spp
         if cameras is None:
             raise ConfigError("render_views: cameras are required when rendering a mesh")
-    renderer = MeshRenderer(mesh.vertices, mesh.faces, spec, spp=spp)
+    renderer = MeshRenderer(mesh.vertices, mesh.faces, spec, spp=spp, realism=realism)
     out = []
     for c in cameras:
         cam = c.camera if isinstance(c, Frame) else c
@@ -244,13 +262,15 @@ def generate_scene(
     mesh_resolution: int = 192,
     progress: bool = True,
     masks: bool = True,
+    realism: Realism | str | None = None,
 ) -> Scene:
     """Write a synthetic scene folder and return it loaded (kind "object" or "room"; "indoor" = "room").
 
     Defaults per kind are in `DEFAULTS` (object: 64 views 160x160; room: 96 views 192x144). Every
     `test_every`-th view (0, 8, 16, ...) is split "test". `spp` is the sub-pixel grid per axis (default per kind).
     `masks=False` leaves the object's masks out, as most phone and SfM captures come (the background colour
-    is still in the images).
+    is still in the images). `realism` ("clean", the default, "realistic" or a Realism): sensor noise,
+    per-image exposure and white balance and a specular highlight, drawn per image from `seed`.
     """
     from ..progress import make_progress
     from .images import write_image
@@ -279,7 +299,8 @@ def generate_scene(
     make = object_cameras_normalized if kind == "object" else room_cameras_normalized
     cameras = [_to_world(c, d.frame) for c in make(n_views, width, height, fov, seed)]
     spec = ShaderSpec(kind=kind, frame=d.frame, background=d.background)
-    renderer = MeshRenderer(mesh.vertices, mesh.faces, spec, spp=spp)
+    real = resolve_realism(realism)
+    renderer = MeshRenderer(mesh.vertices, mesh.faces, spec, spp=spp, realism=real)
 
     frames: list[Frame] = []
     missed = 0
@@ -288,7 +309,7 @@ def generate_scene(
         for i, cam in enumerate(cameras):
             r = renderer.render(cam)
             name = f"{i:03d}.png"
-            write_image(out / "images" / name, r.rgb)
+            write_image(out / "images" / name, photo_effects(r.rgb, real, np.random.default_rng([seed, i, 7])))
             mask = None
             if kind == "object" and masks:
                 mask = f"masks/{name}"
@@ -316,6 +337,7 @@ def generate_scene(
                 "background": list(map(float, d.background)),
                 "fov_deg": float(fov),
                 "masks": bool(masks and kind == "object"),
+                "realism": {k: float(v) for k, v in real.__dict__.items()},
                 "pixels_missing_the_mesh": missed if kind == "room" else None,
                 "textureless_parts": list(TEXTURELESS_OBJECT_PARTS if kind == "object" else TEXTURELESS_ROOM_PARTS),
             },

@@ -42,6 +42,44 @@ class ShaderSpec:
     background: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
+@dataclass(frozen=True)
+class Realism:
+    """What makes a photo not a clean render (issue: uncertainty on captures that look real).
+
+    Why: on a noise-free Lambertian render a textureless wall has zero colour residual, so an NLL on colour
+    has nothing to learn there; real captures have sensor noise, exposure and white-balance changes
+    between images and view-dependent highlights. All zeros = the clean renderer.
+    """
+
+    noise: float = 0.0  # sensor noise: Gaussian sigma in [0, 1] colour units, per pixel and channel
+    gain: float = 0.0  # per-image exposure: gain = exp(N(0, gain))
+    white_balance: float = 0.0  # per-image, per-channel gain exp(N(0, white_balance)) (mean over channels 1)
+    specular: float = 0.0  # Blinn-Phong highlight weight of the first light (view-dependent)
+    shininess: float = 40.0
+
+    @property
+    def clean(self) -> bool:
+        return self.noise == 0 and self.gain == 0 and self.white_balance == 0 and self.specular == 0
+
+
+CLEAN = Realism()
+REALISTIC = Realism(noise=0.01, gain=0.05, white_balance=0.02, specular=0.2, shininess=40.0)
+REALISM = {"clean": CLEAN, "realistic": REALISTIC}
+
+
+def photo_effects(rgb: np.ndarray, realism: Realism, rng: np.random.Generator) -> np.ndarray:
+    """Exposure, white balance and sensor noise of one image (HxWx3 in [0, 1]), drawn from `rng`."""
+    if realism.gain == 0 and realism.white_balance == 0 and realism.noise == 0:
+        return rgb
+    g = np.exp(rng.normal(0.0, realism.gain)) if realism.gain > 0 else 1.0
+    wb = np.exp(rng.normal(0.0, realism.white_balance, 3)) if realism.white_balance > 0 else np.ones(3)
+    wb = wb / wb.mean()
+    out = rgb * (g * wb)[None, None, :]
+    if realism.noise > 0:
+        out = out + rng.normal(0.0, realism.noise, out.shape)
+    return np.clip(out, 0.0, 1.0)
+
+
 @dataclass
 class RenderResult:
     rgb: np.ndarray  # HxWx3 float64 in [0, 1], composited over the background
@@ -74,8 +112,10 @@ def corner_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 
     return out.reshape(len(f), 3, 3)
 
 
-def shade(points_world: np.ndarray, normals: np.ndarray, spec: ShaderSpec) -> np.ndarray:
-    """Colour of surface points: procedural albedo times fixed directional lights plus ambient."""
+def shade(points_world: np.ndarray, normals: np.ndarray, spec: ShaderSpec, view_dirs: np.ndarray | None = None,
+          realism: Realism = CLEAN) -> np.ndarray:
+    """Colour of surface points: procedural albedo times fixed directional lights plus ambient, plus a
+    white Blinn-Phong highlight of the first light when `realism.specular` > 0 (needs `view_dirs`)."""
     x = spec.frame.to_normalized(points_world)
     if spec.kind == "object":
         albedo, _ = object_albedo(x)
@@ -88,7 +128,13 @@ def shade(points_world: np.ndarray, normals: np.ndarray, spec: ShaderSpec) -> np
         d = np.asarray(d, dtype=np.float64)
         d = d / np.linalg.norm(d)
         light += w * np.clip(normals[:, 0] * d[0] + normals[:, 1] * d[1] + normals[:, 2] * d[2], 0.0, None)
-    return np.clip(albedo * light[:, None], 0.0, 1.0)
+    rgb = albedo * light[:, None]
+    if realism.specular > 0 and view_dirs is not None:
+        d = np.asarray(lighting.lights[0][0], dtype=np.float64)
+        h = d / np.linalg.norm(d) - view_dirs / np.linalg.norm(view_dirs, axis=1, keepdims=True)
+        h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-12)
+        rgb = rgb + realism.specular * np.clip((normals * h).sum(1), 0.0, None)[:, None] ** realism.shininess
+    return np.clip(rgb, 0.0, 1.0)
 
 
 def subpixel_offsets(spp: int) -> np.ndarray:
@@ -112,12 +158,13 @@ def pixel_rays(camera: Camera, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarr
 class MeshRenderer:
     """Holds the ray-casting scene and the shading normals of one mesh (world frame)."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, spec: ShaderSpec, spp: int = 3):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, spec: ShaderSpec, spp: int = 3,
+                 realism: Realism = CLEAN):
         import open3d as o3d
 
         self.v = np.asarray(vertices, dtype=np.float64)
         self.f = np.asarray(faces, dtype=np.int64)
-        self.spec, self.spp = spec, int(spp)
+        self.spec, self.spp, self.realism = spec, int(spp), realism
         self.cn = corner_normals(self.v, self.f)
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(
@@ -149,7 +196,7 @@ class MeshRenderer:
         o, d = pixel_rays(camera, pix.reshape(-1, 2))
         hit, pts, n, _ = self.cast(o, d)
         col = np.tile(np.asarray(self.spec.background, dtype=np.float64), (len(hit), 1))
-        col[hit] = shade(pts, n, self.spec)
+        col[hit] = shade(pts, n, self.spec, d[hit], self.realism)
         S = len(offs)
         rgb = col.reshape(H, W, S, 3).mean(axis=2)
         alpha = hit.reshape(H, W, S).mean(axis=2)
