@@ -250,3 +250,41 @@ def test_bench_uncertainty_on_a_tiny_meshed_run(scene_dir, tmp_path):
     assert [s["stage"] for s in rep["stages"]] == [1, 2] and rep["stages"][0]["s_free"] is not None
     assert len(rep["views"]) == 1 and Path(rep["views"][0]["picture"]).is_file()
     assert (Path(rep["out"]) / "uncertainty.json").is_file()
+
+
+# ---- our extension: the variance the colour cannot rule out ------------------------------------------------
+
+class _Stripes(_ShadedAlbedo):
+    """Albedo striped along x: moving the wall moves a tilted ray's hit across the stripes."""
+
+    def forward(self, x, z, normal, view_dir, ids):
+        return (0.5 + 0.4 * torch.sin(40.0 * x[:, :1])).expand(-1, 3)
+
+
+def test_colour_sensitivity_is_zero_on_a_plain_wall_and_not_on_a_textured_one():
+    from neudon_core.render.renderer import render_rays
+
+    st = RenderState(mc=True, s_bound=0.01, training=False, num_step_min=1e-3, num_taps=4, n_mc=8)
+    sens = {}
+    for name, colour in (("plain", _ShadedAlbedo()), ("stripes", _Stripes())):
+        fields, cfg = _plane_fields("mean")
+        cfg.loss.ambiguity = 0.01
+        fields.color = colour
+        fields.uncertainty = _VaryingVariance(1e-5)
+        torch.manual_seed(2)
+        o = torch.tensor([[0.0, 0.0, -2.0]]) + 0.2 * torch.randn(32, 3) * torch.tensor([1.0, 1.0, 0.0])
+        d = torch.nn.functional.normalize(torch.tensor([[0.5, 0.0, 1.0]]) + 0.05 * torch.randn(32, 3), dim=-1)
+        with torch.no_grad():
+            out = render_rays(fields, o, d, torch.full((32,), 1.5), torch.full((32,), 3.5), None, st, cfg)
+        sens[name] = float(out["colour_sensitivity"].mean())
+    assert sens["plain"] < 1e-4 and sens["stripes"] > 1.0, sens
+
+
+def test_ambiguity_target_is_large_where_the_colour_is_insensitive():
+    from neudon_core.train.losses import ambiguity
+
+    logv = torch.log(torch.full((2,), 1e-4)).requires_grad_(True)
+    pred, gt = torch.full((2, 3), 0.5), torch.full((2, 3), 0.5)
+    loss = ambiguity(logv, pred, gt, torch.tensor([1e-4, 10.0]), floor=0.01, cap=1e-2)
+    loss.backward()
+    assert logv.grad[0] < 0 < logv.grad[1]  # raise the insensitive ray's variance, lower the sensitive one's

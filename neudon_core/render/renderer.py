@@ -186,6 +186,8 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
         if per_draw:
             rgb_n, out["mc_share"] = _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R, S)
         out["rgb_var"] = draw_colors_variance(w_n, t_n, rgb_n, bg)
+        if cfg.loss.ambiguity > 0:
+            out.update(colour_sensitivity(fR, fprime, delta, sR, rgbR, bg, st, w.detach(), var.reshape(R, S)))
     # ---- proposal supervision -----------------------------------------------------------------
     if prop_hist and st.training:
         out["interlevel"] = sum(interlevel_loss(edges, w, e, wp) for e, wp in prop_hist)
@@ -194,6 +196,31 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
     out["t_star"] = mids.gather(1, imax[:, None])[:, 0]
     out["t_median"] = median_depth(w.detach(), edges)
     return out
+
+
+def colour_sensitivity(f, fprime, delta, s, rgb, bg, st: RenderState, w, var) -> dict:
+    """How much the ray's colour changes when its surface moves: |C(f + s) - C(f - s)| / 2 s̄ (our extension,
+    preset `ambiguity`; not in the paper).
+
+    Why: the Monte Carlo NLL gives phi_u a gradient only where beta_C responds to beta_f, i.e. where the
+    colour changes with the geometry; on a textureless wall it does not, so beta_f there stays wherever it
+    started. The delta method says an SDF error beta_f shows as a colour error |dC/df| beta_f, so the
+    variance the colour cannot rule out is (residual / |dC/df|)^2: large exactly where the photos are
+    ambiguous. Returns the sensitivity (R,) (no gradient) and the weight-averaged log beta_f^2 (R,)
+    (gradient to phi_u only)."""
+    with torch.no_grad():
+        cs = []
+        for sign in (1.0, -1.0):
+            a = alpha_for(st.density, f + sign * s, fprime, delta, s, st.fprime_min)
+            wk, tk = weights_from_alpha(a)
+            c = (wk[..., None] * rgb.detach()).sum(1)
+            if bg is not None:
+                c = c + tk[:, None] * bg.detach()
+            cs.append(c)
+        s_ray = (w * s).sum(1) / w.sum(1).clamp_min(1e-6)
+        sens = (cs[0] - cs[1]).abs().mean(-1) / (2 * s_ray.clamp_min(1e-6))
+    logv = (w * torch.log(var)).sum(1) / w.sum(1).clamp_min(1e-6)
+    return {"colour_sensitivity": sens, "ray_log_var": logv}
 
 
 def median_depth(w: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:

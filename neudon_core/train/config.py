@@ -42,7 +42,7 @@ PROFILES = ("paper", "cpu")
 BACKGROUNDS = ("auto", "none", "constant", "nerf++")
 # keys older runs' config.json may hold; they no longer do anything (read, then dropped)
 RETIRED_KEYS = ("schedule.s_end", "schedule.s_anneal_frac")
-PRESETS = ("neudonatello", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus", "neuralangelo")
+PRESETS = ("neudonatello", "ambiguity", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus", "neuralangelo")
 
 
 @dataclass
@@ -115,6 +115,8 @@ class LossConfig:
     nll: float = 0.01
     nll_gamma: float = 0.5
     nll_eps: float = 1e-3
+    ambiguity: float = 0.0  # our extension (preset `ambiguity`): variance from the colour's sensitivity to the SDF
+    ambiguity_floor: float = 0.01  # colour residual floor of that target (about the sensor noise)
     eikonal: float = 0.01
     bias: float = -1.0  # -1: by scene kind (outdoor 0.2; indoor and objects ramp 0.001 -> 0.1)
     bias_ramp: tuple = (0.001, 0.1)
@@ -239,6 +241,9 @@ def _apply_cpu(cfg: Config) -> None:
 def _apply_preset(cfg: Config, preset: str) -> None:
     m, l, r, s, t = cfg.model, cfg.loss, cfg.render, cfg.schedule, cfg.train
     if preset == "neudonatello":
+        return
+    if preset == "ambiguity":  # neudonatello + our sensitivity-driven variance target (losses.ambiguity)
+        l.ambiguity = 0.01
         return
     if preset in ("position", "position+direction"):
         m.scale_conditioning = preset

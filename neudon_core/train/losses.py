@@ -18,6 +18,19 @@ def beta_nll(pred: torch.Tensor, gt: torch.Tensor, var_c: torch.Tensor, gamma: f
     return (beta.detach() ** gamma * nll).mean()
 
 
+def ambiguity(ray_log_var: torch.Tensor, pred: torch.Tensor, gt: torch.Tensor, sensitivity: torch.Tensor,
+              floor: float, cap: float) -> torch.Tensor:
+    """Our extension (preset `ambiguity`): pull log beta_f^2 at the ray's surface to log of the variance the
+    colour cannot rule out, (max(|C - C_gt|, floor) / |dC/df|)^2, capped (see render.colour_sensitivity)."""
+    with torch.no_grad():
+        res = (pred - gt).abs().mean(-1).clamp_min(floor)
+        target = (res / sensitivity.clamp_min(1e-6)) ** 2
+        if cap > 0:
+            target = target.clamp(max=cap)
+        target = torch.log(target.clamp_min(1e-12))
+    return ((ray_log_var - target) ** 2).mean()
+
+
 def adaptive_weights(var: torch.Tensor, mu: float, eta: float, k: float, tau: float,
                      ref: torch.Tensor | None = None) -> torch.Tensor:
     """Supp. eq. 3: w = mu + eta / (1 + exp(-k (beta~ - tau))), beta~ = min-max of beta_f^2 (detached)."""

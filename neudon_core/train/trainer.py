@@ -123,6 +123,11 @@ class Trainer:
         if st["nll"] > 0 and "rgb_var" in out and gt.shape[0]:
             var_c = out["rgb_var"] if sel is None else out["rgb_var"][sel]
             parts["nll"] = (st["nll"], L.beta_nll(pred, gt, var_c, lc.nll_gamma, lc.nll_eps))
+            if lc.ambiguity > 0 and "colour_sensitivity" in out:
+                pick = (lambda t: t) if sel is None else (lambda t: t[sel])  # noqa: E731
+                parts["ambiguity"] = (lc.ambiguity, L.ambiguity(pick(out["ray_log_var"]), pred.detach(), gt,
+                                                                 pick(out["colour_sensitivity"]), lc.ambiguity_floor,
+                                                                 S.var_cap(cfg, step)))
         o, d = batch["o"], batch["d"]
         valid = batch["mask"] if "mask" in batch else None
         if st["bias"]:
