@@ -18,6 +18,23 @@ def shared_data(*parts: str) -> Path:
     return p
 
 
+# a tiny but complete training config (small grid and MLPs, few rays and samples): a step takes milliseconds
+TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
+        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
+        "train.log_every=5", "train.preview_every=0", "train.eval_views=0", "train.ckpt_every=20", "train.chunk=512"]
+
+
+@pytest.fixture(scope="session")
+def tiny_scene(tmp_path_factory) -> Path:
+    """A 6-view 24 px synthetic object (2 held out), made once per test session."""
+    from neudon_core.scene.synthetic import generate_scene
+
+    out = tmp_path_factory.mktemp("tiny") / "scene"
+    generate_scene(out, kind="object", n_views=6, width=24, height=24, spp=1, mesh_resolution=48, progress=False,
+                   test_every=3)
+    return out
+
+
 @pytest.fixture(autouse=True)
 def _few_threads(monkeypatch):
     """Keep the suite deterministic across machines."""

@@ -21,19 +21,7 @@ from neudon_core.train.config import PRESETS
 from neudon_core.train.stages import stage_settings, switch_step
 from neudon_core.train.trainer import Trainer
 
-TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
-        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
-        "train.log_every=5", "train.preview_every=0", "train.eval_views=0", "train.ckpt_every=20", "train.chunk=512"]
-
-
-@pytest.fixture(scope="module")
-def tiny_scene(tmp_path_factory) -> Path:
-    from neudon_core.scene.synthetic import generate_scene
-
-    out = tmp_path_factory.mktemp("fit") / "scene"
-    generate_scene(out, kind="object", n_views=6, width=24, height=24, spp=1, mesh_resolution=48, progress=False,
-                   test_every=3)
-    return out
+from conftest import TINY
 
 
 def tiny(preset="neudonatello", iters=20, extra=()):

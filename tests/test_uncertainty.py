@@ -17,19 +17,7 @@ from neudon_core.train import schedules as S
 from neudon_core.train.stages import switch_step
 from neudon_core.train.trainer import Trainer
 
-TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
-        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
-        "train.log_every=5", "train.preview_every=0", "train.eval_views=0", "train.ckpt_every=20", "train.chunk=512"]
-
-
-@pytest.fixture(scope="module")
-def scene_dir(tmp_path_factory) -> Path:
-    from neudon_core.scene.synthetic import generate_scene
-
-    out = tmp_path_factory.mktemp("unc") / "scene"
-    generate_scene(out, kind="object", n_views=6, width=24, height=24, spp=1, mesh_resolution=48, progress=False,
-                   test_every=3)
-    return out
+from conftest import TINY
 
 
 # ---- the scale bound ---------------------------------------------------------------------------------
@@ -62,9 +50,9 @@ def test_learned_global_scale_has_no_bound():
     assert math.isinf(S.s_bound(resolve_config("neus", "cpu", 100), 50))
 
 
-def test_phi_s_gets_gradient_and_samples_sit_below_the_bound(scene_dir):
+def test_phi_s_gets_gradient_and_samples_sit_below_the_bound(tiny_scene):
     cfg = resolve_config("neudonatello", "cpu", 100, TINY)
-    tr = Trainer(Scene.load(scene_dir), cfg, torch.device("cpu"))
+    tr = Trainer(Scene.load(tiny_scene), cfg, torch.device("cpu"))
     rec = tr.step()
     g = tr.fields.scale.lin.weight.grad
     assert g is not None and float(g.abs().sum()) > 0
@@ -163,9 +151,9 @@ def test_colour_draws_equal_full_forwards():
 
 # ---- stage 2 freezes phi_u and the features it reads ------------------------------------------------------
 
-def test_stage_switch_freezes_phi_u_and_its_features(scene_dir):
+def test_stage_switch_freezes_phi_u_and_its_features(tiny_scene):
     cfg = resolve_config("neudonatello", "cpu", 12, TINY)
-    tr = Trainer(Scene.load(scene_dir), cfg, torch.device("cpu"))
+    tr = Trainer(Scene.load(tiny_scene), cfg, torch.device("cpu"))
     f = tr.fields
     x = torch.rand(256, 3) - 0.5
     for _ in range(switch_step(cfg)):
@@ -236,13 +224,13 @@ def test_spearman_and_part_labels():
 
 
 @pytest.mark.e2e
-def test_bench_uncertainty_on_a_tiny_meshed_run(scene_dir, tmp_path):
+def test_bench_uncertainty_on_a_tiny_meshed_run(tiny_scene, tmp_path):
     from neudon_core.bench.uncertainty import UncertaintyBenchConfig, run_uncertainty_bench
     from neudon_core.mesh.runs import mesh_run
     from neudon_core.train import fit
 
     run = tmp_path / "run"
-    fit(scene_dir, run, resolve_config("neudonatello", "cpu", 16, TINY), show_progress=False)
+    fit(tiny_scene, run, resolve_config("neudonatello", "cpu", 16, TINY), show_progress=False)
     mesh_run(run, progress=False, res=48)
     rep = run_uncertainty_bench(UncertaintyBenchConfig(run=run, views=1, width=24))
     assert rep["vertices"] > 0 and rep["spearman_var_error"] is not None
