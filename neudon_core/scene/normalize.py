@@ -21,7 +21,8 @@ class NormalizeConfig:
     margin: float = 1.1  # the region's radius / half-extent is grown by this before mapping to unit size
     object_percentile: float = 97.0  # robust extent of the sparse points around the focus (objects)
     outdoor_percentile: float = 90.0  # foreground extent for outdoor scenes (background stays outside)
-    indoor_percentile: float = 1.0  # per-axis robust bounding box: [p, 100 - p] percentiles
+    indoor_percentile: float = 0.5  # per-axis robust bounding box: [p, 100 - p] percentiles (icl_livingroom1:
+    # 98.1 % of the reference scan inside the box from triangulated points at 0.5, 97.6 % at 1)
     min_points: int = 20  # fewer usable sparse points than this -> estimate from the camera frusta
     central_frac: float = 0.3  # objects: a point is "central" in a view within this share of the image size of its centre
     central_share: float = 0.5  # objects: keep points central in at least this share of the best point's views

@@ -167,9 +167,14 @@ def finish_scene(
         md = Path(out) / MASKS_DIR
         if md.is_dir() and not any(md.rglob("*.*")):
             shutil.rmtree(md)
-    if normalization is None:
-        normalization = compute_normalization(kind, [f.camera for f in frames], points, opts.normalize)
     src = dict(source or {})
+    if normalization is None:
+        if kind in ("indoor", "outdoor") and (points is None or len(points) < opts.normalize.min_points):
+            from ..triangulate import triangulate_posed
+
+            points = triangulate_posed(Path(out), frames)  # a room's extent is not in its cameras
+            src["points_from"] = "triangulated from the known poses (scene.triangulate)"
+        normalization = compute_normalization(kind, [f.camera for f in frames], points, opts.normalize)
     if points is not None:
         src.setdefault("num_points", int(len(points)))
     scene = Scene(root=Path(out), frames=frames, kind=kind, normalization=normalization, gt_mesh=gt_mesh, source=src,
