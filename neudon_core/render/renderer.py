@@ -194,7 +194,8 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
     # surface point per ray (argmax of the weights), used by the bias and smoothness losses
     imax = w.argmax(1)
     out["t_star"] = mids.gather(1, imax[:, None])[:, 0]
-    out["t_median"] = median_depth(w.detach(), edges)
+    if cfg.loss.bias_t == "median":  # only the bias loss reads it
+        out["t_median"] = median_depth(w.detach(), edges)
     return out
 
 
