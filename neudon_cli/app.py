@@ -1,6 +1,7 @@
 """Entry point. Each subcommand lives in `neudon_cli/commands/<name>.py` with a `register(app, bench)`.
 
-User errors (`NeudonError`) become one red line and exit code 2; Ctrl-C exits 130 (commands that write
+User errors (`NeudonError`) become one red line and exit code 2; operating-system I/O failures (a full disk,
+a read-only folder, a missing permission) one line and exit code 3; Ctrl-C exits 130 (commands that write
 checkpoints save one first).
 """
 
@@ -20,6 +21,8 @@ except ImportError:  # pragma: no cover
 from neudon_cli import commands
 from neudon_core.errors import NeudonError
 from neudon_core.progress import console
+
+IO_EXIT = 3  # an OSError: the input was fine, the file system refused (README: exit codes)
 
 app = typer.Typer(
     name="neudon",
@@ -44,6 +47,11 @@ def main() -> None:
     except NeudonError as e:
         console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
         sys.exit(e.exit_code)
+    except OSError as e:
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        what = e.strerror or str(e) if where else str(e)
+        console.print(f"[bold red]error:[/] {where}{what}", highlight=False, soft_wrap=True)
+        sys.exit(IO_EXIT)
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]")
         sys.exit(130)

@@ -31,10 +31,43 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp_path, _mode_for(target))
         os.replace(tmp_path, target)
+        _fsync_dir(target.parent)
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def _umask() -> int:
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+_UMASK = _umask()
+
+
+def _mode_for(target: Path) -> int:
+    """The replaced file's own mode, else what open() would give under the umask (mkstemp's is 0600)."""
+    try:
+        return target.stat().st_mode & 0o7777
+    except OSError:
+        return 0o666 & ~_UMASK
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make the rename itself durable (a crash right after must not bring the old file back)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def write_bytes(target: str | os.PathLike, data: bytes) -> Path:
@@ -54,7 +87,8 @@ def write_json(target: str | os.PathLike, obj: Any, indent: int = 2) -> Path:
 def write_with(target: str | os.PathLike, writer: Callable[[Path], Any]) -> Path:
     """Run `writer(tmp_path)` and move the result into place (for library writers that take a path)."""
     with atomic_path(target) as tmp:
-        writer(tmp)
+        if writer(tmp) is False:  # open3d's writers report failure (a full disk) by returning False
+            raise OSError(f"{target}: writing failed (is the disk full?)")
     return Path(target)
 
 

@@ -144,17 +144,19 @@ def test_single_nan_step_is_skipped(tiny_scene, tmp_path, monkeypatch):
     assert res.status == "done" and res.step == 8
 
 
-def test_ctrl_c_saves_checkpoint(tiny_scene, tmp_path, monkeypatch):
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_saves_a_checkpoint_and_resume_is_exact(tiny_scene, tmp_path, monkeypatch, sig):
+    """Ctrl-C, and SIGTERM (docker stop, Slurm, `timeout`), stop after the step; the resumed run equals a straight one."""
+    import os
+    import signal
+
     cfg = tiny(iters=30)
     orig = trainer_mod.Trainer.step
 
     def step_then_interrupt(self):
         rec = orig(self)
         if self.step_i == 7:
-            import os
-            import signal
-
-            os.kill(os.getpid(), signal.SIGINT)  # the handler only sets a flag; the step finishes
+            os.kill(os.getpid(), getattr(signal, sig))  # the handler only sets a flag; the step finishes
         return rec
 
     monkeypatch.setattr(trainer_mod.Trainer, "step", step_then_interrupt)
@@ -162,6 +164,28 @@ def test_ctrl_c_saves_checkpoint(tiny_scene, tmp_path, monkeypatch):
         fit(tiny_scene, tmp_path / "run", cfg, show_progress=False)
     assert load_checkpoint(checkpoint_path(tmp_path / "run"))["step"] == 7
     assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "interrupted"
+    monkeypatch.setattr(trainer_mod.Trainer, "step", orig)
+    assert fit(tiny_scene, tmp_path / "run", None, resume=True, show_progress=False).step == 30
+    fit(tiny_scene, tmp_path / "straight", cfg, show_progress=False)
+    pa, pb = _params(tmp_path / "run"), _params(tmp_path / "straight")
+    assert max(float((pa[k].float() - pb[k].float()).abs().max()) for k in pa if pa[k].numel()) <= 1e-6
+
+
+def test_resume_refuses_another_scene(tiny_scene, tmp_path):
+    import shutil
+
+    cfg = tiny(iters=10)
+    fit(tiny_scene, tmp_path / "run", cfg, stop_at=5, show_progress=False)
+    other = tmp_path / "other"
+    shutil.copytree(tiny_scene, other)
+    d = json.loads((other / "scene.json").read_text())
+    d["normalization"]["scale"] *= 1.01  # same views, other cameras
+    (other / "scene.json").write_text(json.dumps(d))
+    with pytest.raises(InputError, match="trained on another scene"):
+        fit(other, tmp_path / "run", None, resume=True, show_progress=False)
+    (tmp_path / "run" / "config.json").write_text("{broken")
+    with pytest.raises(InputError, match="config.json: cannot read"):
+        fit(tiny_scene, tmp_path / "run", None, resume=True, show_progress=False)
 
 
 def test_config_errors():

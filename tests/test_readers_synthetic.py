@@ -40,7 +40,9 @@ def _same_cameras(a: Scene, b: Scene, tol=1e-6) -> None:
 
 def test_round_trip_transforms_and_colmap(tmp_path):
     a = _tiny_scene(tmp_path / "a")
-    js = export_transforms(a, tmp_path / "export" / "transforms.json")
+    with pytest.raises(InputError, match="must sit in the scene folder"):
+        export_transforms(a, tmp_path / "export" / "transforms.json")
+    js = export_transforms(a, tmp_path / "transforms.json")
     b = read_scene("transforms", js, tmp_path / "b", ReaderOptions(test_every=0))
     _same_cameras(a, b)
     assert [f.split for f in a.frames] == [f.split for f in b.frames]

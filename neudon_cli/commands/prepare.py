@@ -63,6 +63,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         min_registered: float = typer.Option(0.5, "--min-registered", help="SfM: least share of images to register."),
         no_masks: bool = typer.Option(False, "--no-masks", help="Drop the source's masks (RGBA alpha or mask files): "
                                       "train as an unmasked capture."),
+        force: bool = typer.Option(False, "--force", help="Replace a scene already in the output folder (a folder "
+                                   "holding anything else is never written into)."),
         bg_model: Optional[str] = typer.Option(None, "--bg-model", help="Record the background model for fit: none | "
                                                "constant | nerf++ (default: fit decides from the scene)."),
     ) -> None:
@@ -77,7 +79,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         opts = ReaderOptions(kind=kind, test_every=test_every, background=background, images=images,
                              masks=not no_masks, bg_model=bg_model)
         if from_ is not None:
-            scene = read_scene(from_, path, output, opts)
+            scene = read_scene(from_, path, output, opts, force=force)
             console.print(_summary(scene))
             return
         from neudon_core.scene.prepare import SfmConfig, prepare
@@ -85,5 +87,5 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         cfg = SfmConfig(
             max_image_size=max_image_size, matcher=matcher, camera_mode=camera_mode, min_registered_fraction=min_registered
         )
-        scene, rep = prepare(path, output, cfg, opts)
+        scene, rep = prepare(path, output, cfg, opts, force=force)
         console.print(_summary(scene, rep))

@@ -19,6 +19,7 @@ from typing import Any, Callable
 from ..errors import ConfigError, InputError
 from ..progress import make_progress
 from .model import Scene
+from .output import check_output, staged_scene
 from .readers.colmap import load_reconstruction, reconstruction_to_scene
 from .readers.common import ReaderOptions, check_images, list_images, require_count
 
@@ -207,9 +208,11 @@ def run_sfm(images_dir: Path, names: list[str], work: Path, cfg: SfmConfig, log:
 
 
 def prepare(
-    images_dir: Path, out: Path, cfg: SfmConfig | None = None, opts: ReaderOptions | None = None
+    images_dir: Path, out: Path, cfg: SfmConfig | None = None, opts: ReaderOptions | None = None, force: bool = False
 ) -> tuple[Scene, SfmReport]:
-    """Photos -> scene folder at `out` via pycolmap SfM (kind "object" unless `opts.kind` says otherwise)."""
+    """Photos -> scene folder at `out` via pycolmap SfM (kind "object" unless `opts.kind` says otherwise).
+
+    The scene is built aside and swapped in when complete (scene.output); `force` replaces an older scene."""
     import pycolmap
 
     cfg = cfg or SfmConfig()
@@ -217,10 +220,11 @@ def prepare(
     images_dir = Path(images_dir)
     opts.scene_kind("object")  # bad options fail before minutes of SfM, not after
     choose_matcher([], cfg)
+    out = Path(out)
+    check_output(out, [images_dir], force)  # before minutes of SfM
     images = check_image_folder(images_dir)
     names = [p.name for p in images]
-    out = Path(out)
-    with tempfile.TemporaryDirectory(prefix="neudon-sfm-") as tmp:
+    with staged_scene(out, [images_dir], force) as stage, tempfile.TemporaryDirectory(prefix="neudon-sfm-") as tmp:
         work = Path(tmp)
         (work / "logs").mkdir()
         log = _ColmapLog(work / "logs")
@@ -246,17 +250,16 @@ def prepare(
                 "max_image_size": cfg.max_image_size,
                 "sfm_log": "sfm.log",
             }
-            out.mkdir(parents=True, exist_ok=True)
-            scene = reconstruction_to_scene(rec_u, undist / "images", out, opts, "sfm", "object", src, model_dir=undist / "sparse")
+            reconstruction_to_scene(rec_u, undist / "images", stage, opts, "sfm", "object", src, model_dir=undist / "sparse")
             rep.seconds["undistort+write"] = time.perf_counter() - t0
         finally:
             log.close()
             txt = log.text()
-            if txt and out.is_dir():
+            if txt:
                 from ..atomic import write_text
 
-                write_text(out / "sfm.log", txt)
-    return scene, rep
+                write_text(stage / "sfm.log", txt)
+    return Scene.load(out), rep
 
 
 __all__ = ["SfmConfig", "SfmReport", "prepare", "run_sfm", "check_image_folder", "choose_matcher", "looks_like_video"]

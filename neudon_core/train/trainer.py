@@ -310,33 +310,54 @@ def _grads_finite(opt: torch.optim.Optimizer) -> bool:
 # ---- the run folder ---------------------------------------------------------------------------------
 
 class _Interrupt:
-    """Ctrl-C sets a flag; the loop stops after the current step, so the checkpoint is a clean state."""
+    """Ctrl-C or SIGTERM sets a flag; the loop stops after the current step, so the checkpoint is a clean state.
+
+    SIGTERM too: `docker stop`, Slurm pre-emption and `timeout` send it, and a run they stop must resume."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.hit = False
-        self._old = None
+        self._old: dict[int, object] = {}
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.getsignal(signal.SIGINT)
-
             def handler(signum, frame):
-                if self.hit:  # second Ctrl-C: stop now
+                if self.hit:  # a second signal: stop now
                     raise KeyboardInterrupt
                 self.hit = True
 
-            signal.signal(signal.SIGINT, handler)
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.getsignal(sig)
+                signal.signal(sig, handler)
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
         return False
 
 
+def scene_hash(scene: Scene) -> str:
+    """sha256 of scene.json: a resumed run must continue on the cameras and images it started with."""
+    import hashlib
+
+    return hashlib.sha256(scene.path.read_bytes()).hexdigest()
+
+
+def _check_same_scene(run_dir: Path, info: dict, scene: Scene) -> None:
+    """Refuse to resume on another scene (the same view count would otherwise train on, silently)."""
+    want = info.get("scene_sha256")
+    if want is not None and want != scene_hash(scene):
+        raise InputError(f"{run_dir}: this run was trained on another scene ({info.get('scene')}); "
+                         f"{scene.path} differs; resume with that scene or start a new run folder")
+    if want is None and info.get("scene") and Path(info["scene"]).resolve() != Path(scene.root).resolve():
+        raise InputError(f"{run_dir}: this run was trained on {info['scene']}, not {scene.root}; resume with that scene")
+
+
 def _write_info(run_dir: Path, scene: Scene, cfg: Config, step: int, status: str, **extra) -> None:
-    info = {"scene": str(Path(scene.root).resolve()), "preset": cfg.preset, "profile": cfg.profile, "step": step,
-            "iters": cfg.train.iters, "status": status, **extra}
+    info = {"scene": str(Path(scene.root).resolve()), "scene_sha256": scene_hash(scene), "preset": cfg.preset,
+            "profile": cfg.profile, "step": step, "iters": cfg.train.iters, "status": status, **extra}
     write_json(run_dir / runs.RUN_INFO, info)
 
 
@@ -371,8 +392,12 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             prev_info = runs.read_run_info(run_dir)
         except InputError:
             prev_info = {}
-        saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
+        try:
+            saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
+        except (OSError, ValueError, TypeError, KeyError) as e:
+            raise InputError(f"{run_dir / runs.CONFIG}: cannot read the run's config ({type(e).__name__}: {str(e)[:100]})") from None
         cfg = saved if config is None else config
+        _check_same_scene(run_dir, prev_info, scene)
     else:
         if config is None:
             raise InputError("fit: a config is needed for a new run")

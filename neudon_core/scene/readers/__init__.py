@@ -11,6 +11,7 @@ from typing import Callable
 from ...errors import ConfigError
 from ..model import Scene
 from .colmap import export_colmap, read_colmap, scene_to_reconstruction
+from ..output import staged_scene
 from .common import ReaderOptions
 from .dtu import read_dtu
 from .scannetpp import read_scannetpp
@@ -32,8 +33,9 @@ READERS: dict[str, Reader] = {
 }
 
 
-def read_scene(fmt: str, path: Path, out: Path, opts: ReaderOptions | None = None) -> Scene:
-    """Convert `path` (in format `fmt`) into a scene folder at `out`."""
+def read_scene(fmt: str, path: Path, out: Path, opts: ReaderOptions | None = None, force: bool = False) -> Scene:
+    """Convert `path` (in format `fmt`) into a scene folder at `out` (built aside, swapped in when valid;
+    an existing scene at `out` is replaced only with `force`, anything else there is never touched)."""
     try:
         reader = READERS[fmt.lower()]
     except KeyError:
@@ -42,7 +44,9 @@ def read_scene(fmt: str, path: Path, out: Path, opts: ReaderOptions | None = Non
     opts.scene_kind("object")  # an unknown --kind fails before any file is written
     if opts.background not in ("white", "black"):
         raise ConfigError(f"unknown background {opts.background!r} (expected white or black)")
-    return reader(Path(path), Path(out), opts)
+    with staged_scene(Path(out), [Path(path), opts.images], force) as stage:
+        reader(Path(path), stage, opts)
+    return Scene.load(out)
 
 
 __all__ = [

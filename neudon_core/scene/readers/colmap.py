@@ -19,6 +19,7 @@ from ..model import Camera, Frame, Scene
 from .common import (
     ReaderOptions,
     check_images,
+    confined_name,
     copy_file,
     finish_scene,
     require_count,
@@ -95,6 +96,8 @@ def reconstruction_to_scene(
     out = Path(out)
     ids = sorted(rec.reg_image_ids(), key=lambda i: rec.images[i].name)
     require_count(len(ids), model_dir or images_dir, "registered images in the COLMAP model")
+    for i in ids:  # names from a model file: none may climb out of the image folder
+        confined_name(rec.images[i].name, (model_dir or images_dir), f"image {i}")
     missing = [rec.images[i].name for i in ids if not (images_dir / rec.images[i].name).is_file()]
     if missing:
         raise InputError(f"{images_dir / missing[0]}: image referenced by the COLMAP model does not exist")
@@ -119,13 +122,14 @@ def reconstruction_to_scene(
 def _frame(rec: Any, image_id: int, images_dir: Path, out: Path) -> Frame:
     im = rec.images[image_id]
     cam = rec.cameras[im.camera_id]
-    src = images_dir / im.name
+    name = confined_name(im.name, images_dir, f"image {image_id}")
+    src = images_dir / name
     (w, h), = check_images([src])
     if (w, h) != (cam.width, cam.height):
         raise InputError(f"{src}: image is {w}x{h} but its COLMAP camera {cam.camera_id} is {cam.width}x{cam.height}")
     K = cam.calibration_matrix()
     c2w = w2c_to_c2w(as_4x4(im.cam_from_world().matrix()))
-    rel = scene_image_name(im.name)
+    rel = scene_image_name(name)
     copy_file(src, out / rel)
     camera = Camera(width=w, height=h, fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], c2w=c2w)
     return Frame(file=rel, camera=camera)

@@ -5,6 +5,8 @@ Checks run before any output is written, so a bad input never leaves a half-made
 
 from __future__ import annotations
 
+import posixpath
+import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,16 +134,33 @@ def composite(rgba: np.ndarray, background: str) -> np.ndarray:
     return rgba[..., :3] * a + bg * (1.0 - a)
 
 
-def scene_image_name(name: str, ext: str | None = None) -> str:
+_DRIVE = re.compile(r"^[A-Za-z]:")
+
+
+def confined_name(name: str, where: Path | str, what: str = "image") -> str:
+    """`name` as a clean relative posix path that cannot leave its folder, or a one-line refusal.
+
+    Why: names come from dataset files (transforms.json file_path, COLMAP images.bin); an absolute path or a
+    `..` that climbs out would make prepare read from, and write over, files outside the dataset and the
+    output folder (PEP 706's tarfile "data" filter is the model). `a/../b` stays allowed: it normalises inside.
+    """
+    text = str(name).replace("\\", "/")
+    norm = posixpath.normpath(text) if text else ""
+    if not text or text.startswith("/") or _DRIVE.match(text) or norm == ".." or norm.startswith("../") or norm == ".":
+        raise InputError(f"{where}: {what} path {name!r} is absolute or leaves its folder; refusing it")
+    return norm
+
+
+def scene_image_name(name: str, ext: str | None = None, where: Path | str = "dataset") -> str:
     """Relative path inside the scene for an image called `name` in the source (sub-folders kept)."""
-    p = Path(name)
+    p = Path(confined_name(name, where))
     if ext is not None:
         p = p.with_suffix(ext)
     return (Path(IMAGES_DIR) / p).as_posix()
 
 
-def scene_mask_name(name: str) -> str:
-    return (Path(MASKS_DIR) / Path(name).with_suffix(".png")).as_posix()
+def scene_mask_name(name: str, where: Path | str = "dataset") -> str:
+    return (Path(MASKS_DIR) / Path(confined_name(name, where, "mask")).with_suffix(".png")).as_posix()
 
 
 def finish_scene(

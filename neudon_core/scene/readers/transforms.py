@@ -24,6 +24,7 @@ from .common import (
     ReaderOptions,
     check_images,
     composite,
+    confined_name,
     copy_file,
     finish_scene,
     orthonormal_c2w,
@@ -111,12 +112,12 @@ def _collect(
             raise InputError(f"{js}: frame {i} needs \"file_path\" and \"transform_matrix\"")
         if skip_bad and fr.get("is_bad", False):
             continue
-        src = _resolve(image_root, str(fr["file_path"]))
+        src = _resolve(image_root, confined_name(str(fr["file_path"]), f"{js}: frame {i}"))
         if not src.is_file():
             raise InputError(f"{src}: image referenced by {js.name} (frame {i}) does not exist")
         m = None
         if fr.get("mask_path"):
-            m = _resolve(mask_root, str(fr["mask_path"]))
+            m = _resolve(mask_root, confined_name(str(fr["mask_path"]), f"{js}: frame {i}", "mask"))
             if not m.is_file():
                 raise InputError(f"{m}: mask referenced by {js.name} (frame {i}) does not exist")
         split_i = fr.get("split", split) if fr.get("split") in ("train", "test") else split
@@ -279,10 +280,12 @@ def read_transforms(path: Path, out: Path, opts: ReaderOptions | None = None) ->
 def export_transforms(scene: Scene, path: Path | None = None) -> Path:
     """Write the scene's cameras as a nerfstudio-style transforms.json (OpenGL c2w, per-frame intrinsics).
 
-    Image paths are relative to the json's folder, so the file can sit anywhere; the world frame is the
-    scene's own (not the normalised one).
+    Image paths are relative to the json's folder, which must hold the images (the reader refuses paths
+    that climb out of it); the default is the scene folder. The world frame is the scene's own.
     """
     path = Path(path) if path is not None else scene.root / "transforms.json"
+    if not scene.root.resolve().is_relative_to(path.parent.resolve()):
+        raise InputError(f"{path}: a transforms.json must sit in the scene folder {scene.root} or above it (its image paths may not climb out)")
     frames = []
     for f in scene.frames:
         c = f.camera

@@ -1,0 +1,167 @@
+"""Hostile datasets and output folders (issue 18): one line, the right exit code, nothing outside -o touched."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import stat
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from neudon_core.scene.conventions import opencv_to_opengl
+from test_readers_util import ring_cameras, run_cli
+
+W, H, F = 48, 32, 40.0
+
+
+def snapshot(root: Path, skip: Path | None = None) -> dict[str, str]:
+    """sha256 of every file under root (except under `skip`), to prove nothing changed."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and (skip is None or not p.is_relative_to(skip)):
+            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def transforms(root: Path, names: list[str] | None = None, n: int = 4) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    frames = []
+    for i, c2w in enumerate(ring_cameras(n)):
+        name = names[i] if names else f"{i}.png"
+        p = (root / name) if not Path(name).is_absolute() else Path(name)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(p), rng.integers(0, 255, (H, W, 3), dtype=np.uint8))
+        frames.append({"file_path": name, "transform_matrix": opencv_to_opengl(c2w).tolist()})
+    js = root / "transforms.json"
+    js.write_text(json.dumps({"fl_x": F, "w": W, "h": H, "frames": frames}))
+    return js
+
+
+def one_line(code_err: tuple[int, str], code: int = 2) -> str:
+    rc, err = code_err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert rc == code and len(lines) == 1 and "Traceback" not in err, (rc, err)
+    return lines[0]
+
+
+@pytest.mark.parametrize("bad", ["../../victim.png", "../outside/victim.png", "sub/../../victim.png"])
+def test_transforms_paths_cannot_climb_out(tmp_path, monkeypatch, capsys, bad):
+    data = tmp_path / "data" / "ds"
+    transforms(data, names=["0.png", bad, "2.png", "3.png"])
+    before = snapshot(tmp_path)
+    msg = one_line(run_cli(["prepare", "--from", "transforms", data / "transforms.json", "-o", tmp_path / "out" / "s"], monkeypatch, capsys))
+    assert "transforms.json" in msg and "leaves its folder" in msg
+    assert snapshot(tmp_path) == before
+    assert not (tmp_path / "out" / "s").exists()
+
+
+def test_transforms_absolute_paths_are_refused(tmp_path, monkeypatch, capsys):
+    elsewhere = tmp_path / "elsewhere" / "1.png"
+    data = tmp_path / "ds"
+    transforms(data, names=["0.png", str(elsewhere), "2.png", "3.png"])
+    msg = one_line(run_cli(["prepare", "--from", "transforms", data, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert "absolute" in msg and str(elsewhere) in msg
+
+
+def test_two_spellings_of_one_image_are_one_image(tmp_path, monkeypatch, capsys):
+    data = tmp_path / "ds"
+    transforms(data, names=["images/0.png", "images/../images/0.png", "images/2.png", "images/3.png"])
+    msg = one_line(run_cli(["prepare", "--from", "transforms", data, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert "appears twice" in msg
+
+
+def test_colmap_image_names_cannot_climb_out(tmp_path, monkeypatch, capsys):
+    import pycolmap
+
+    from neudon_core.scene.readers import ReaderOptions, export_colmap, read_scene
+
+    good = read_scene("transforms", transforms(tmp_path / "ds"), tmp_path / "good", ReaderOptions(test_every=0))
+    model = export_colmap(good, tmp_path / "proj" / "sparse")
+    rec = pycolmap.Reconstruction(str(model))
+    victim = tmp_path / "victim.png"
+    victim.write_bytes(b"precious")
+    first = sorted(rec.images)[0]
+    rec.images[first].name = "../../victim.png"
+    rec.write_binary(str(model))
+    before = snapshot(tmp_path)
+    msg = one_line(run_cli(["prepare", "--from", "colmap", model, "--images", good.root / "images", "-o", tmp_path / "s"],
+                           monkeypatch, capsys))
+    assert "victim.png" in msg and "leaves its folder" in msg
+    assert snapshot(tmp_path) == before
+
+
+def test_prepare_in_place_is_refused(tmp_path, monkeypatch, capsys):
+    from neudon_core.scene.readers import ReaderOptions, export_colmap, read_scene
+
+    good = read_scene("transforms", transforms(tmp_path / "ds"), tmp_path / "good", ReaderOptions(test_every=0))
+    proj = tmp_path / "proj"
+    export_colmap(good, proj / "sparse" / "0")
+    (proj / "project.ini").write_text("notes")
+    before = snapshot(tmp_path)
+    msg = one_line(run_cli(["prepare", "--from", "colmap", proj, "--images", good.root / "images", "-o", proj], monkeypatch, capsys))
+    assert "overlaps the input" in msg
+    assert snapshot(tmp_path) == before
+
+
+def test_a_foreign_folder_is_never_written_into(tmp_path, monkeypatch, capsys):
+    data = transforms(tmp_path / "ds")
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    for extra in ([], ["--force"]):
+        msg = one_line(run_cli(["prepare", "--from", "transforms", data, "-o", out, *extra], monkeypatch, capsys))
+        assert "holds no neudon scene" in msg
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_an_old_scene_survives_a_failing_replacement(tmp_path, monkeypatch, capsys):
+    from neudon_core.scene import Scene
+
+    data = transforms(tmp_path / "ds")
+    out = tmp_path / "s"
+    assert run_cli(["prepare", "--from", "transforms", data, "-o", out], monkeypatch, capsys)[0] == 0
+    before = snapshot(out)
+    msg = one_line(run_cli(["prepare", "--from", "transforms", data, "-o", out], monkeypatch, capsys))
+    assert "--force" in msg
+    bad = transforms(tmp_path / "bad")
+    (tmp_path / "bad" / "2.png").write_bytes(b"not an image")
+    one_line(run_cli(["prepare", "--from", "transforms", bad, "-o", out, "--force"], monkeypatch, capsys))
+    assert snapshot(out) == before and Scene.load(out).frames
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".neudon-")] == []  # no stage left behind
+    assert run_cli(["prepare", "--from", "transforms", data, "-o", out, "--force"], monkeypatch, capsys)[0] == 0
+
+
+def test_an_unwritable_output_is_one_line_exit_3(tmp_path, monkeypatch, capsys):
+    data = transforms(tmp_path / "ds")
+    (tmp_path / "file").write_text("x")
+    msg = one_line(run_cli(["prepare", "--from", "transforms", data, "-o", tmp_path / "file" / "s"], monkeypatch, capsys), code=3)
+    assert "file" in msg
+
+
+def test_atomic_writes_keep_the_usual_file_mode(tmp_path):
+    from neudon_core.atomic import write_text
+
+    old = os.umask(0o022)
+    try:
+        p = write_text(tmp_path / "a.txt", "x")
+        assert stat.S_IMODE(p.stat().st_mode) == 0o644
+        p.chmod(0o600)
+        write_text(p, "y")  # a replaced file keeps its own mode
+        assert stat.S_IMODE(p.stat().st_mode) == 0o600
+    finally:
+        os.umask(old)
+
+
+def test_a_writer_that_reports_failure_is_not_committed(tmp_path):
+    from neudon_core.atomic import write_with
+
+    target = tmp_path / "cloud.ply"
+    target.write_text("old")
+    with pytest.raises(OSError, match="writing failed"):
+        write_with(target, lambda tmp: (Path(tmp).write_text("trunc"), False)[1])
+    assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["cloud.ply"]
