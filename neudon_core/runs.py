@@ -47,6 +47,9 @@ def check_run(run_dir: str | Path, need_checkpoint: bool = True) -> Path:
 def read_run_info(run_dir: str | Path) -> dict[str, Any]:
     p = Path(run_dir) / RUN_INFO
     try:
-        return json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        info = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
         raise InputError(f"{p}: unreadable run info ({e})") from None
+    if not isinstance(info, dict):
+        raise InputError(f"{p}: unreadable run info (not a JSON object)")
+    return info

@@ -165,3 +165,41 @@ def test_a_writer_that_reports_failure_is_not_committed(tmp_path):
     with pytest.raises(OSError, match="writing failed"):
         write_with(target, lambda tmp: (Path(tmp).write_text("trunc"), False)[1])
     assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["cloud.ply"]
+
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("w", "abc", "non-numeric"), ("w", None, "non-numeric"), ("w", float("inf"), "infinite"),
+    ("fl_x", float("inf"), "infinite"), ("k1", float("nan"), "NaN"), ("k1", 1e6, "implausible distortion"),
+])
+def test_transforms_bad_intrinsics_are_one_line(tmp_path, monkeypatch, capsys, field, value, needle):
+    js = transforms(tmp_path / "ds")
+    d = json.loads(js.read_text())
+    d[field] = value
+    if field == "w":
+        d["h"] = H
+    js.write_text(json.dumps(d))  # json.dumps writes NaN / Infinity, as hand-edited files have them
+    msg = one_line(run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert "transforms.json" in msg and needle in msg
+
+
+def test_hand_edited_scene_and_run_files_are_one_line(tiny_scene, tmp_path, monkeypatch, capsys):
+    import shutil
+
+    scene = tmp_path / "scene"
+    shutil.copytree(tiny_scene, scene)
+    d = json.loads((scene / "scene.json").read_text())
+    d["normalization"]["scale"] = 1e-300
+    (scene / "scene.json").write_text(json.dumps(d))
+    assert "scale" in one_line(run_cli(["fit", scene, "-o", tmp_path / "r"], monkeypatch, capsys))
+    assert "ckpt_every" in one_line(run_cli(["fit", tiny_scene, "-o", tmp_path / "r", "--set", "train.ckpt_every=0"], monkeypatch, capsys))
+    for dev, needle in (("gpu", "--device must be"), ("cuda:7", "--device cuda:7")):
+        assert needle in one_line(run_cli(["fit", tiny_scene, "-o", tmp_path / "r", "--device", dev], monkeypatch, capsys))
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"status": "done"}))
+    (run / "config.json").write_text("{}")
+    (run / "checkpoints" / "last.pt").write_bytes(b"")
+    msg = one_line(run_cli(["mesh", run, "--res", "16"], monkeypatch, capsys))
+    assert "run.json" in msg or "last.pt" in msg
+    (run / "run.json").write_text(json.dumps({"status": "done", "scene": str(tiny_scene)}))
+    assert "last.pt" in one_line(run_cli(["mesh", run, "--res", "16"], monkeypatch, capsys))

@@ -275,15 +275,16 @@ def validate(scene: Scene, check_files: bool = True) -> None:
     if scene.background is not None and scene.background not in BACKGROUND_MODELS:
         raise InputError(f"{sj}: unknown background {scene.background!r} (expected one of {', '.join(BACKGROUND_MODELS)})")
     n = scene.normalization
-    if not (np.all(np.isfinite(n.center)) and np.asarray(n.center).shape == (3,) and np.isfinite(n.scale) and n.scale > 0):
-        raise InputError(f"{sj}: normalisation must have a finite 3-vector centre and a positive scale")
+    if not (np.all(np.isfinite(n.center)) and np.asarray(n.center).shape == (3,) and np.isfinite(n.scale)
+            and 1e-9 < n.scale < 1e9):
+        raise InputError(f"{sj}: normalisation must have a finite 3-vector centre and a scale in (1e-9, 1e9), got {n.scale!r}")
     for i, f in enumerate(scene.frames):
         c = f.camera
         where = f"{sj}: frame {i} ({f.file})"
         if c.width <= 0 or c.height <= 0:
             raise InputError(f"{where}: image size must be positive")
-        if not (c.fx > 0 and c.fy > 0 and np.isfinite([c.cx, c.cy]).all()):
-            raise InputError(f"{where}: focal lengths must be positive and the principal point finite")
+        if not (c.fx > 0 and c.fy > 0 and np.isfinite([c.fx, c.fy, c.cx, c.cy]).all()):
+            raise InputError(f"{where}: focal lengths must be positive and finite and the principal point finite")
         if c.c2w.shape != (4, 4) or not np.all(np.isfinite(c.c2w)):
             raise InputError(f"{where}: c2w must be a finite 4x4 matrix")
         R = c.c2w[:3, :3]

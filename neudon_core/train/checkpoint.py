@@ -10,7 +10,7 @@ import torch
 
 from ..atomic import write_with
 from ..errors import ConfigError, InputError
-from ..runs import CONFIG, check_run, checkpoint_path, read_run_info
+from ..runs import CONFIG, RUN_INFO, check_run, checkpoint_path, read_run_info
 from .config import Config, config_diff
 
 
@@ -48,7 +48,8 @@ def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str,
     try:
         ck = torch.load(path, map_location=device, weights_only=True)
     except Exception as e:
-        raise InputError(f"{path}: unreadable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+        first = (str(e).splitlines() or ["empty or truncated file"])[0][:120]
+        raise InputError(f"{path}: unreadable checkpoint ({type(e).__name__}: {first})") from None
     if not isinstance(ck, dict) or ck.get("format") != "neudon-checkpoint":
         raise InputError(f"{path}: not a neudon checkpoint")
     return ck
@@ -121,8 +122,10 @@ def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     info = read_run_info(run_dir)
     try:
         cfg = Config.from_dict(json.loads((run_dir / CONFIG).read_text()))
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"{run_dir / CONFIG}: unreadable config ({e})") from None
+    except (OSError, ValueError, TypeError, KeyError) as e:
+        raise InputError(f"{run_dir / CONFIG}: unreadable config ({type(e).__name__}: {str(e)[:100]})") from None
+    if not isinstance(info.get("scene"), str):
+        raise InputError(f"{run_dir / RUN_INFO}: names no scene (\"scene\": the scene folder it was trained on)")
     scene = Scene.load(info["scene"], check_files=False)
     ck = load_checkpoint(checkpoint_path(run_dir), dev)
     n_train = len(scene.split_indices("train"))
@@ -130,7 +133,7 @@ def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     try:
         fields.load_state_dict(ck["fields"])
     except RuntimeError as e:
-        raise ConfigError(f"{checkpoint_path(run_dir)}: checkpoint does not match {run_dir / CONFIG} ({str(e).splitlines()[0][:160]})") from None
+        raise ConfigError(f"{checkpoint_path(run_dir)}: checkpoint does not match {run_dir / CONFIG} ({(str(e).splitlines() or [type(e).__name__])[0][:160]})") from None
     return fields, cfg, scene, ck
 
 

@@ -350,6 +350,11 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("schedule.s_bound_ends must be one or two positive numbers (stage 1, stage 2)")
     if cfg.train.rays <= 0 or cfg.train.iters <= 0:
         raise ConfigError("train.rays and train.iters must be positive")
+    for k in ("ckpt_every", "log_every"):
+        if getattr(cfg.train, k) <= 0:
+            raise ConfigError(f"train.{k} must be a positive number of steps")
+    if cfg.train.preview_every < 0 or cfg.train.eval_views < 0:
+        raise ConfigError("train.preview_every and train.eval_views must be >= 0 (0: none)")
     if cfg.train.downscale < 0 or cfg.train.max_side < 0:
         raise ConfigError("train.downscale and train.max_side must be >= 0 (0: automatic / full size)")
     if cfg.train.num_taps not in (4, 6):

@@ -415,7 +415,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             trainer.fields.load_state_dict(ck["fields"])
             trainer.optimizer.load_state_dict(ck["optimizer"])
         except (RuntimeError, ValueError, KeyError) as e:
-            raise InputError(f"{runs.checkpoint_path(run_dir)}: checkpoint does not fit this scene/config ({str(e).splitlines()[0][:120]})") from None
+            raise InputError(f"{runs.checkpoint_path(run_dir)}: checkpoint does not fit this scene/config ({(str(e).splitlines() or [type(e).__name__])[0][:120]})") from None
         trainer.step_i = int(ck["step"])
         trainer.apply_stage(stage_at(cfg, trainer.step_i))
         set_rng_state(ck["rng"])

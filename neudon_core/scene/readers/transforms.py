@@ -76,9 +76,9 @@ def _lens(js: Path, i: int, g: dict[str, Any], fr: dict[str, Any], wh: tuple[int
     """Intrinsics of frame i: per-frame keys override the global block; Blender gives only angles."""
     v = {**{k: g[k] for k in _INTR if k in g}, **{k: fr[k] for k in _INTR if k in fr}}
     w, h = wh
-    if "w" in v and "h" in v and (int(round(float(v["w"]))), int(round(float(v["h"])))) != (w, h):
-        raise InputError(f"{js}: frame {i} image is {w}x{h} but the file says w={v['w']} h={v['h']}")
     try:
+        if "w" in v and "h" in v and (int(round(float(v["w"]))), int(round(float(v["h"])))) != (w, h):
+            raise InputError(f"{js}: frame {i} image is {w}x{h} but the file says w={v['w']} h={v['h']}")
         if "fl_x" in v:
             fx = float(v["fl_x"])
             fy = float(v.get("fl_y", fx))
@@ -94,12 +94,17 @@ def _lens(js: Path, i: int, g: dict[str, Any], fr: dict[str, Any], wh: tuple[int
             width=w, height=h, fx=fx, fy=fy, cx=float(v.get("cx", w / 2.0)), cy=float(v.get("cy", h / 2.0)), model=model,
             **{k: float(v.get(k, 0.0)) for k in ("k1", "k2", "k3", "k4", "p1", "p2")},
         )
-    except (TypeError, ValueError):
-        raise InputError(f"{js}: frame {i} has non-numeric intrinsics") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{js}: frame {i} has non-numeric or infinite intrinsics") from None
     if lens.model not in ("OPENCV", "FULL_OPENCV", "OPENCV_FISHEYE"):
         raise InputError(f"{js}: unsupported camera_model {lens.model!r} (OPENCV, OPENCV_FISHEYE and PINHOLE are)")
+    vals = [lens.fx, lens.fy, lens.cx, lens.cy, lens.k1, lens.k2, lens.k3, lens.k4, lens.p1, lens.p2]
+    if not np.isfinite(vals).all():
+        raise InputError(f"{js}: frame {i} has NaN or infinite intrinsics or distortion")
     if not (lens.fx > 0 and lens.fy > 0):
         raise InputError(f"{js}: frame {i} has a non-positive focal length")
+    if max(abs(lens.k1), abs(lens.k2), abs(lens.k3), abs(lens.k4)) > 10 or max(abs(lens.p1), abs(lens.p2)) > 1:
+        raise InputError(f"{js}: frame {i} has implausible distortion (|k| <= 10 and |p| <= 1 expected; check the units)")
     return lens
 
 
