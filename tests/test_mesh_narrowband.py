@@ -125,3 +125,13 @@ def test_vertex_attributes_come_from_the_field():
     assert np.abs(r.colors.astype(np.float64) / 255 - (0.5 + 0.5 * n)).max() < 0.01
     expect = 1e-3 * (1 + r.vertices[:, 0]) ** 2 + 1e-5
     np.testing.assert_allclose(r.variance, expect, rtol=1e-4)
+
+
+def test_a_resolution_too_large_for_memory_is_refused_before_work(monkeypatch):
+    from neudon_core.mesh import narrowband
+
+    monkeypatch.setattr(narrowband, "available_bytes", lambda: 2**30)
+    with pytest.raises(ConfigError, match=r"--res 100000: the coarse pass .* needs about .* GiB, 1.0 GiB are available"):
+        extract_mesh(SphereSDF(0.5), res=100_000, colors=False, uncertainty=False, progress=False)
+    with pytest.raises(ConfigError, match=r"--res 4096: a mesh of about \d+M vertices needs"):
+        extract_mesh(SphereSDF(0.5), res=4096, colors=False, uncertainty=False, progress=False)

@@ -231,6 +231,7 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         fmin, fmax = math.inf, -math.inf
     else:
         nc = -(-res // S)
+        check_memory(nc**3 * COARSE_BYTES, f"--res {res}: the coarse pass ({nc}^3 cells)")
         ci = np.stack(np.meshgrid(*[np.arange(nc)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
         fc = ev(grid.points((ci + 0.5) * S)).reshape(nc, nc, nc)
         fmin, fmax = float(fc.min()), float(fc.max())
@@ -239,6 +240,8 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         pad = nb * per - nc
         padded = np.pad(coarse_act, ((0, pad),) * 3)
         blk_any = padded.reshape(nb, per, nb, per, nb, per).any(axis=(1, 3, 5))
+        near = int((np.abs(fc) <= grid.half_diag(S)).sum())  # coarse cells the surface passes through, about
+        check_memory(near * S * S * MESH_BYTES, f"--res {res}: a mesh of about {near * S * S / 1e6:.0f}M vertices")
         active_blocks = [tuple(b) for b in np.argwhere(blk_any)]
     t_coarse = time.perf_counter() - t0
 
@@ -401,6 +404,29 @@ def _no_surface(lo: np.ndarray, hi: np.ndarray, res: int, fmin: float, fmax: flo
     else:
         why = f"no zero crossing was found on the {res}^3 grid"
     raise NoSurfaceError(f"no surface inside the bounds ({lo_s}) .. ({hi_s}): {why}")
+
+
+COARSE_BYTES = 80  # per coarse cell: index triple (int64), centre (float64, and its temporary), SDF value
+MESH_BYTES = 200  # per output vertex at the merge: vertex, edge key, about two faces, unique()'s copies
+
+
+def available_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux); None where unknown (then nothing is refused)."""
+    try:
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_memory(need: float, what: str) -> None:
+    """Refuse, with the estimate, before an allocation this machine cannot hold (not after minutes of work)."""
+    have = available_bytes()
+    if have is not None and need > have:
+        raise ConfigError(f"{what} needs about {need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB are available; "
+                          "lower --res or mesh a smaller --bounds")
 
 
 def peak_rss_mb() -> float:
