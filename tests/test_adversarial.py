@@ -203,3 +203,21 @@ def test_hand_edited_scene_and_run_files_are_one_line(tiny_scene, tmp_path, monk
     assert "run.json" in msg or "last.pt" in msg
     (run / "run.json").write_text(json.dumps({"status": "done", "scene": str(tiny_scene)}))
     assert "last.pt" in one_line(run_cli(["mesh", run, "--res", "16"], monkeypatch, capsys))
+
+
+@pytest.mark.parametrize("part,patch", [("points3D.bin", 2**62), ("images.bin", 2**40), ("cameras.bin", 10**12)])
+def test_colmap_counts_beyond_the_file_are_refused_before_pycolmap(tmp_path, monkeypatch, capsys, part, patch):
+    """A count of 2^62 used to make pycolmap allocate until the machine ran out of memory."""
+    import struct
+
+    from neudon_core.scene.readers import ReaderOptions, export_colmap, read_scene
+
+    good = read_scene("transforms", transforms(tmp_path / "ds"), tmp_path / "good", ReaderOptions(test_every=0))
+    model = export_colmap(good, tmp_path / "model")
+    p = model / part
+    raw = bytearray(p.read_bytes())
+    raw[:8] = struct.pack("<Q", patch)
+    p.write_bytes(bytes(raw))
+    msg = one_line(run_cli(["prepare", "--from", "colmap", model, "--images", good.root / "images", "-o", tmp_path / "s"],
+                           monkeypatch, capsys))
+    assert part in msg and str(patch) in msg

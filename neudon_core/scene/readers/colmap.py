@@ -16,6 +16,7 @@ import numpy as np
 from ...errors import InputError
 from ..conventions import as_4x4, c2w_to_w2c, w2c_to_c2w
 from ..model import Camera, Frame, Scene
+from .colmap_bounds import check_binary_model
 from .common import (
     ReaderOptions,
     check_images,
@@ -43,6 +44,7 @@ def load_reconstruction(model_dir: Path):
     for part in ("cameras", "images", "points3D"):
         if not any((model_dir / f"{part}.{e}").is_file() for e in ("bin", "txt")):
             raise InputError(f"{model_dir}: COLMAP model is incomplete ({part}.bin / {part}.txt missing)")
+    check_binary_model(model_dir)  # before pycolmap, which trusts every count
     try:
         return pycolmap.Reconstruction(str(model_dir))
     except Exception as e:  # pycolmap raises RuntimeError / ValueError with C++ messages
