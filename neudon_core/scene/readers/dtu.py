@@ -51,6 +51,19 @@ def decompose_projection(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return K, c2w
 
 
+def _matrix(value, npz: Path, key: str) -> np.ndarray:
+    """A finite 3x4 or 4x4 float matrix from the npz, or one line naming the key."""
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{npz}: {key} is not numeric") from None
+    if m.shape not in ((3, 4), (4, 4)):
+        raise InputError(f"{npz}: {key} must be 3x4 or 4x4, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise InputError(f"{npz}: {key} has NaN or infinite entries")
+    return m
+
+
 def read_dtu(path: Path, out: Path, opts: ReaderOptions | None = None) -> Scene:
     """A DTU/NeuS scan folder -> scene folder (kind "object", normalisation from scale_mat)."""
     opts = opts or ReaderOptions()
@@ -73,7 +86,10 @@ def read_dtu(path: Path, out: Path, opts: ReaderOptions | None = None) -> Scene:
     for i in range(len(images)):
         if f"world_mat_{i}" not in cams:
             raise InputError(f"{npz}: no world_mat_{i} for image {images[i].name}")
-    S = np.asarray(cams.get("scale_mat_0", np.eye(4)), dtype=np.float64)
+        cams[f"world_mat_{i}"] = _matrix(cams[f"world_mat_{i}"], npz, f"world_mat_{i}")
+        if abs(np.linalg.det(cams[f"world_mat_{i}"][:3, :3])) < 1e-12:
+            raise InputError(f"{npz}: world_mat_{i} is singular (not a projection)")
+    S = _matrix(cams.get("scale_mat_0", np.eye(4)), npz, "scale_mat_0")
     if not (abs(S[0, 0] - S[1, 1]) < 1e-9 * abs(S[0, 0]) and abs(S[0, 0] - S[2, 2]) < 1e-9 * abs(S[0, 0]) and S[0, 0] > 0):
         raise InputError(f"{npz}: scale_mat_0 is not a uniform scale + translation")
     norm = Normalization(center=S[:3, 3].copy(), scale=float(1.0 / S[0, 0]))
