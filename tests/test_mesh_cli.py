@@ -120,3 +120,12 @@ def test_help_lists_the_mesh_options():
     assert p.returncode == 0
     for opt in ("--res", "--block", "--bounds", "--keep-largest", "--no-colors", "--no-uncertainty", "--output"):
         assert opt in p.stdout
+
+
+def test_mesh_output_is_a_ply_and_foreign_files_are_not_overwritten(tmp_path, neudon):
+    run = make_run(tmp_path)
+    assert ".ply" in one_line_error(neudon("mesh", run, "--res", "16", "-o", tmp_path / "notes.txt"))
+    (tmp_path / "theirs.ply").write_bytes(b"ply\nformat ascii 1.0\ncomment from elsewhere\nend_header\n")
+    msg = one_line_error(neudon("mesh", run, "--res", "16", "-o", tmp_path / "theirs.ply"))
+    assert "not written by neudon mesh" in msg and "--force" in msg
+    assert (tmp_path / "theirs.ply").read_bytes().startswith(b"ply\nformat ascii")

@@ -30,11 +30,14 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         keep_largest: bool = typer.Option(False, "--keep-largest", help="keep only the largest connected component"),
         keep_outside: bool = typer.Option(False, "--keep-outside", help="objects: keep faces outside the unit sphere "
                                           "(never supervised by any ray; dropped by default)"),
+        keep_hidden: bool = typer.Option(False, "--keep-hidden", help="keep connected components that no camera of the "
+                                         "scene sees (shells inside the solid; dropped by default)"),
         colors: bool = typer.Option(True, "--colors/--no-colors", help="vertex colours from the colour network"),
         uncertainty: bool = typer.Option(True, "--uncertainty/--no-uncertainty", help="per-vertex SDF variance property"),
         margin: float = typer.Option(2.0, "--margin", help="narrow-band safety factor on the Lipschitz bound (>= 1)"),
         device: str = typer.Option("auto", "--device", help="auto, cpu or cuda"),
         output: Optional[Path] = typer.Option(None, "-o", "--output", help="output .ply [default: RUN/mesh.ply]"),
+        force: bool = typer.Option(False, "--force", help="overwrite an output file that neudon mesh did not write"),
     ) -> None:
         from neudon_core.mesh.options import parse_bounds, parse_positive_int
         from neudon_core.mesh.runs import mesh_run
@@ -49,7 +52,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             uncertainty=uncertainty,
             margin=margin,
         )
-        out, result = mesh_run(run, output=output, device=device, **opts)
+        out, result = mesh_run(run, output=output, device=device, keep_hidden=keep_hidden, force=force, **opts)
         s = result.stats
         console.print(
             _summary(
@@ -58,6 +61,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                     ("vertices", f"{s['vertices']:,}"),
                     ("faces", f"{s['faces']:,}"),
                     ("faces outside the unit sphere (dropped)", f"{s.get('faces_outside_roi', 0):,}"),
+                    ("faces no camera sees (dropped)", f"{s.get('faces_hidden', 0):,}"),
                     ("SDF samples", f"{s['sdf_samples']:,} ({100 * s['sdf_samples'] / s['dense_samples']:.3f}% of dense)"),
                     ("blocks with surface", f"{s['blocks_with_surface']} / {s['blocks_total']}"),
                     ("time", f"{s['seconds']:.1f} s"),

@@ -24,6 +24,21 @@ def load_run_field(run_dir: str | Path, device: torch.device) -> tuple[Any, Any]
 VARIANCE_NOTE = "sdf_variance: SDF variance beta_f^2 in world units squared"
 
 
+def check_mesh_output(out: Path, force: bool = False) -> None:
+    """Before any work: the output is a .ply, and an existing file is replaced only if neudon wrote it (or force)."""
+    if out.exists() and out.is_dir():
+        raise InputError(f"{out}: output path is a folder, expected a .ply file name")
+    if out.suffix.lower() != ".ply":
+        raise InputError(f"{out}: neudon mesh writes PLY; name the output *.ply")
+    if out.is_file() and not force:
+        try:
+            head = out.open("rb").read(4096)
+        except OSError:
+            head = b""
+        if b"neudon mesh" not in head:
+            raise InputError(f"{out}: exists and was not written by neudon mesh; refusing to overwrite it (pass --force)")
+
+
 def world_variance(variance, scale: float):
     """beta_f^2 of the normalised frame in world units: distances scale by 1/scale, variances by scale^-2."""
     return (variance.astype("float64") / float(scale) ** 2).astype("float32")
@@ -34,9 +49,14 @@ def mesh_run(
     output: str | Path | None = None,
     device: str | None = None,
     progress: bool = True,
+    keep_hidden: bool = False,
+    force: bool = False,
     **mesh_options: Any,
 ) -> tuple[Path, Any]:
-    """Mesh a trained run into a world-frame PLY (default RUN/mesh.ply); -> (path, MeshResult)."""
+    """Mesh a trained run into a world-frame PLY (default RUN/mesh.ply); -> (path, MeshResult).
+
+    Connected components that no camera of the scene sees are dropped unless `keep_hidden`
+    (mesh.visibility says why)."""
     from ..device import pick_device
     from ..runs import MESH
     from .narrowband import NoSurfaceError, extract_mesh
@@ -44,8 +64,7 @@ def mesh_run(
 
     run_dir = check_run(run_dir)
     out = Path(output) if output is not None else run_dir / MESH
-    if out.exists() and out.is_dir():
-        raise InputError(f"{out}: output path is a folder, expected a .ply file name")
+    check_mesh_output(out, force)
     field, scene = load_run_field(run_dir, pick_device(device))
     if "roi" not in mesh_options:  # rays of objects and outdoor foregrounds stay inside the unit sphere
         mesh_options["roi"] = "box" if getattr(scene, "kind", "object") == "indoor" else "sphere"
@@ -55,6 +74,9 @@ def mesh_run(
         raise NoSurfaceError(f"{run_dir}: {e}") from None
     nz = scene.normalization
     world = nz.to_world(result.vertices)
+    result.stats["faces_hidden"] = 0
+    if not keep_hidden:
+        world = _drop_hidden(world, result, [f.camera for f in getattr(scene, "frames", [])])
     variance = None if result.variance is None else world_variance(result.variance, nz.scale)
     comment = f"neudon mesh of {run_dir.name}, world frame"
     if variance is not None:
@@ -62,3 +84,27 @@ def mesh_run(
     write_ply(out, world, result.faces, result.colors, variance, comment=comment)
     result.stats["output"] = str(out)
     return out, result
+
+
+def _drop_hidden(world, result: Any, cameras: list) -> Any:
+    """Remove the hidden components from `result` (in place) and return the kept world vertices."""
+    import numpy as np
+
+    from .visibility import hidden_faces
+
+    hidden = hidden_faces(world, result.faces, cameras)
+    result.stats["faces_hidden"] = int(hidden.sum())
+    if not hidden.any():
+        return world
+    faces = result.faces[~hidden]
+    used = np.zeros(len(world), dtype=bool)
+    used[faces.reshape(-1)] = True
+    remap = np.cumsum(used) - 1
+    result.faces = remap[faces].astype(result.faces.dtype)
+    result.vertices = result.vertices[used]
+    if result.colors is not None:
+        result.colors = result.colors[used]
+    if result.variance is not None:
+        result.variance = result.variance[used]
+    result.stats["vertices"], result.stats["faces"] = int(used.sum()), int(len(faces))
+    return world[used]
