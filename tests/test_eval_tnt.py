@@ -62,7 +62,7 @@ def cameras_gt(n: int = 30) -> list[np.ndarray]:
     return poses
 
 
-def make_scene(root: Path, M: np.ndarray, seed: int = 0) -> tuple[Path, Surface, Path]:
+def make_scene(root: Path, M: np.ndarray, seed: int = 0, keep_below: float = 0.55) -> tuple[Path, Surface, Path]:
     """T&T folder + a reconstruction (points, partial, noisy, with floaters) moved into a frame by M."""
     import open3d as o3d
 
@@ -85,7 +85,7 @@ def make_scene(root: Path, M: np.ndarray, seed: int = 0) -> tuple[Path, Surface,
     write_log(d / f"{NAME}_COLMAP_SfM.log", [move_pose(Ainv, p) for p in cams])
     # Reconstruction: a fresh sample of the surface, noisy, missing x > 0.55, plus floaters outside the crop.
     rec, _ = trimesh.sample.sample_surface(shape, 100_000, seed=seed + 7)
-    rec = rec[rec[:, 0] < 0.55 * SIZE]
+    rec = rec[rec[:, 0] < keep_below * SIZE]
     rec = rec + rng.normal(0, 0.003, rec.shape)
     floaters = SIZE * rng.uniform([-2, -2, 1.5], [2, 2, 2.5], (2000, 3))
     rec = np.concatenate([rec, floaters])
@@ -114,8 +114,8 @@ def test_tnt_recovers_similarity_and_matches_unmoved(tmp_path):
     T = np.asarray(m1.info["transform"])
     R, s, _ = similarity_parts(T)
     Re, se, _ = similarity_parts(np.linalg.inv(M))
-    assert rotation_error_deg(R, Re) < 0.1
-    assert abs(s / se - 1) < 1e-3
+    assert rotation_error_deg(R, Re) < 0.5
+    assert abs(s / se - 1) < 1e-2
     # The recovered transform brings the reconstruction back onto the GT frame.
     probe = SIZE * np.array([[0.5, 0.3, 0.2], [-0.8, 0.1, 0.6]])
     assert np.abs(apply_transform(T @ M, probe) - probe).max() < 0.5 * TNT_TAU[NAME]
@@ -124,12 +124,41 @@ def test_tnt_recovers_similarity_and_matches_unmoved(tmp_path):
     assert 0.3 < m0.recall < 0.9 and m0.precision > 0.9
     assert abs(m1.f1 - m0.f1) < 0.01
     assert len(m0.info["icp"]) == 3
-    assert m1.info["scale"] == pytest.approx(1 / 0.37, rel=1e-3)
+    assert m1.info["scale"] == pytest.approx(1 / 0.37, rel=1e-2)
 
-    # The toolbox's effective ICP criteria (one iteration per saturated stage) refine less.
-    mt = evaluate_tnt(rec1, log1, d1, NAME, cfg=TntConfig.toolbox_effective())
-    Rt, _, _ = similarity_parts(np.asarray(mt.info["transform"]))
-    assert rotation_error_deg(Rt, Re) > rotation_error_deg(R, Re)
+    # The intended ICP criteria (not one iteration per saturated stage) refine further on a near-complete scene.
+    mi = evaluate_tnt(rec1, log1, d1, NAME, cfg=TntConfig.intended())
+    Ri, _, _ = similarity_parts(np.asarray(mi.info["transform"]))
+    assert rotation_error_deg(Ri, Re) < rotation_error_deg(R, Re)
+
+
+def test_tnt_partial_reconstruction_keeps_its_scale_and_is_reproducible(tmp_path, capsys):
+    """Half the GT: the default (toolbox) criteria recover the similarity; the same seed gives the same F."""
+    M = similarity([0.2, -0.4, 1.0], 1.05, [0.5, 0.2, -0.3])
+    d, rec, log = make_scene(tmp_path / "half", M, keep_below=0.0)
+    a = evaluate_tnt(rec, log, d, NAME, seed=3)
+    b = evaluate_tnt(rec, log, d, NAME, seed=3)
+    R, s, _ = similarity_parts(np.asarray(a.info["transform"]))
+    Re, se, _ = similarity_parts(np.linalg.inv(M))
+    assert abs(s / se - 1) < 0.01 and rotation_error_deg(R, Re) < 0.5
+    assert a.f1 == b.f1 and a.info["transform"] == b.info["transform"] and a.info["seed"] == 3
+    assert abs(a.info["scale_drift"]) < 0.03 and "ICP changed" not in capsys.readouterr().err
+
+
+def test_tnt_warns_when_icp_moves_the_scale(tmp_path, capsys, monkeypatch):
+    from neudon_core.evaluate import tnt
+
+    d, rec, log = make_scene(tmp_path / "s", np.eye(4))
+    orig = tnt.refine_alignment
+
+    def shrinking(recon_pcd, gt_pcd, init, vol, tau, cfg):
+        T, info = orig(recon_pcd, gt_pcd, init, vol, tau, cfg)
+        return similarity([0, 0, 0], 0.9, [0, 0, 0]) @ T, info
+
+    monkeypatch.setattr(tnt, "refine_alignment", shrinking)
+    m = evaluate_tnt(rec, log, d, NAME)
+    assert m.info["scale_drift"] == pytest.approx(-0.1, abs=0.01)
+    assert "ICP changed the trajectory alignment's scale by -10" in capsys.readouterr().err.replace("\n", " ")
 
 
 def test_tnt_missing_files_listed_by_name(tmp_path):

@@ -41,6 +41,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         scene_dir: Optional[Path] = typer.Option(None, "--scene-dir", help="T&T: folder with NAME.ply, NAME.json, NAME_trans.txt, NAME_COLMAP_SfM.log."),
         scene: Optional[str] = typer.Option(None, "--scene", help="T&T scene name (Barn, Caterpillar, ...)."),
         traj: Optional[Path] = typer.Option(None, "--traj", help="T&T: the reconstruction's camera .log (found in the scene / run for runs)."),
+        tnt_icp: str = typer.Option("toolbox", "--tnt-icp", help="T&T ICP criteria: toolbox (as the official toolbox runs, the published numbers) | intended (tighter, unsafe on partial reconstructions)."),
         cameras: Optional[Path] = typer.Option(None, "--cameras", help="ScanNet++ with a mesh file: the neudon scene whose cameras cull."),
         frame: Frame = typer.Option(Frame.normalized, "--frame", help="Runs: evaluate in the scene's normalised frame or in world units."),
         uncertainty: bool = typer.Option(False, "--uncertainty", help="Add the sparsification analysis (needs sdf_variance in the mesh)."),
@@ -66,7 +67,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             raise InputError(f"{target}: no such run folder or mesh file")
 
         if protocol is Protocol.tnt:
-            from neudon_core.evaluate.tnt import evaluate_tnt
+            from neudon_core.evaluate.tnt import TntConfig, evaluate_tnt
+
+            if tnt_icp not in ("toolbox", "intended"):
+                raise InputError(f"--tnt-icp must be toolbox or intended, got {tnt_icp!r}")
+            tcfg = (TntConfig.toolbox_effective if tnt_icp == "toolbox" else TntConfig.intended)(seed=seed)
 
             if scene_dir is None or scene is None:
                 raise InputError("--protocol tnt needs --scene-dir DIR and --scene NAME")
@@ -76,7 +81,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                     raise InputError(f"{target}: --protocol tnt on a mesh file needs --traj (its camera .log)")
                 traj = tnt_log_for_run(target, scene)
             recon = check_surface(load_surface(mesh_path, "reconstruction"), "reconstruction", allow_non_manifold)
-            m = evaluate_tnt(recon, traj, scene_dir, scene, tau=thresholds[0] if thresholds else None, n_points=n_points, density=density, seed=seed)
+            m = evaluate_tnt(recon, traj, scene_dir, scene, tau=thresholds[0] if thresholds else None, n_points=n_points, density=density, seed=seed, cfg=tcfg)
             ev = Evaluation(m, None, target / runs.EVAL if is_run else None)
         elif is_run:
             ev = evaluate_run(

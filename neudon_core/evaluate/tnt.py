@@ -12,10 +12,14 @@ Procedure (python_toolbox/evaluation of the T&T repository, reproduced step by s
 ICP convergence: the toolbox calls `ICPConvergenceCriteria(1e-6, max_itr)` positionally, which open3d
 reads as relative_fitness=1e-6, relative_rmse=max_itr, max_iteration=30. Since open3d stops when both
 the fitness and the rmse change less than those, a stage whose fitness is saturated (every point an
-inlier, usual at 80 tau) stops after ONE iteration. By default we run what the call evidently means
-(both tolerances 1e-6, 20 iterations): on a synthetic scene it recovers a known similarity to 0.02
-degrees where the effective toolbox criteria leave 0.2. `TntConfig.toolbox_effective()` reproduces
-the toolbox's effective criteria bit for bit when comparing with numbers computed by it.
+inlier, usual at 80 tau) stops after ONE iteration. That is the default here, because published F-scores
+come from it, and because what the call seems to mean (both tolerances 1e-6, 20 iterations;
+`TntConfig.intended()`, `--tnt-icp intended`) lets scaled point-to-point ICP at 80 tau shrink a partial
+reconstruction onto the part it covers (half the GT: scale 0.62 for a true 1.05, F 0.27 vs 0.63). A scale
+change of more than 3 % between the trajectory alignment and the last ICP stage is reported as a warning.
+
+The trajectory RANSAC is ours (numpy, seeded): open3d >= 0.12 stops at the first hypothesis whose inliers
+are all the cameras, and its threads make the result differ between calls with one seed.
 """
 
 from __future__ import annotations
@@ -53,8 +57,9 @@ class TntConfig:
     ransac_max_iteration: int = 100_000
     ransac_confidence: float = 0.999
     icp_relative_fitness: float = 1e-6
-    icp_relative_rmse: float = 1e-6  # the toolbox's intent; its effective value is 20 (module docstring)
-    icp_max_iteration: int = 20  # likewise; effective 30
+    icp_relative_rmse: float = 20.0  # what open3d reads from the toolbox's positional call (module docstring)
+    icp_max_iteration: int = 30  # likewise
+    scale_drift_warn: float = 0.03  # warn when ICP moves the RANSAC scale by more than this share
     max_points_uniform: int = 4_000_000  # stage 3 uniform downsampling cap (toolbox MAX_POINT_NUMBER)
     max_trajectory: int = 1600  # longer logs need the toolbox's video mapping file (not supported)
     curve_stretch: float = 5.0  # P/R curves up to 5 tau in steps of tau/100, like the toolbox plots
@@ -63,8 +68,13 @@ class TntConfig:
 
     @staticmethod
     def toolbox_effective(**kw: Any) -> "TntConfig":
-        """ICP criteria exactly as open3d reads the toolbox's positional call."""
+        """ICP criteria exactly as open3d reads the toolbox's positional call (the default)."""
         return TntConfig(icp_relative_rmse=20.0, icp_max_iteration=30, **kw)
+
+    @staticmethod
+    def intended(**kw: Any) -> "TntConfig":
+        """The criteria the toolbox's call seems to mean: tighter on full reconstructions, unsafe on partial ones."""
+        return TntConfig(icp_relative_rmse=1e-6, icp_max_iteration=20, **kw)
 
 
 @dataclass
@@ -146,26 +156,13 @@ def trajectory_alignment(
     recon_poses: list[np.ndarray], gt_colmap_poses: list[np.ndarray], gt_trans: np.ndarray, cfg: TntConfig = TntConfig()
 ) -> tuple[np.ndarray, float]:
     """Similarity (4x4) taking the reconstruction's frame to the GT frame, from camera centres; and the
-    RANSAC inlier share of the cameras."""
-    import open3d as o3d
+    RANSAC inlier share of the cameras. Deterministic for cfg.seed (see the module docstring)."""
+    from .ransac import ransac_similarity
 
-    reg = o3d.pipelines.registration
-    src = _pcd(np.stack([p[:3, 3] for p in recon_poses]))
-    dst = _pcd(np.stack([p[:3, 3] for p in gt_colmap_poses]))
-    dst.transform(gt_trans)
-    corres = o3d.utility.Vector2iVector(np.stack([np.arange(len(recon_poses))] * 2, axis=1).astype(np.int32))
-    o3d.utility.random.seed(cfg.seed)
-    res = reg.registration_ransac_based_on_correspondence(
-        src,
-        dst,
-        corres,
-        cfg.ransac_distance,
-        reg.TransformationEstimationPointToPoint(with_scaling=True),
-        cfg.ransac_n,
-        [],
-        reg.RANSACConvergenceCriteria(cfg.ransac_max_iteration, cfg.ransac_confidence),
-    )
-    return np.asarray(res.transformation), float(res.fitness)
+    src = np.stack([p[:3, 3] for p in recon_poses])
+    dst = np.stack([p[:3, 3] for p in gt_colmap_poses]) @ gt_trans[:3, :3].T + gt_trans[:3, 3]
+    return ransac_similarity(src, dst, cfg.ransac_distance, cfg.ransac_n, cfg.ransac_max_iteration,
+                             cfg.ransac_confidence, cfg.seed)
 
 
 def crop_and_downsample(pcd, vol, voxel: float | None, trans: np.ndarray = np.eye(4), max_points: int | None = None):
@@ -287,6 +284,14 @@ def evaluate_tnt(
             soft_wrap=True,
         )
     T, stages = refine_alignment(rec_pcd, gt_pcd, T0, vol, tau, cfg)
+    drift = similarity_parts(T)[1] / similarity_parts(T0)[1] - 1.0
+    if abs(drift) > cfg.scale_drift_warn:
+        console.print(
+            f"[yellow]warning:[/] {recon_log}: ICP changed the trajectory alignment's scale by {100 * drift:+.1f}%; "
+            "a partial reconstruction can be shrunk onto the part it covers (check the transform in the report)",
+            highlight=False,
+            soft_wrap=True,
+        )
 
     s = crop_and_downsample(rec_pcd, vol, tau / 2, T)
     t = crop_and_downsample(gt_pcd, vol, tau / 2)
@@ -309,7 +314,11 @@ def evaluate_tnt(
             "trajectory_inliers": inliers,
             "transform": T.tolist(),
             "scale": sc,
+            "scale_drift": drift,
             "icp": stages,
+            "icp_criteria": {"relative_fitness": cfg.icp_relative_fitness, "relative_rmse": cfg.icp_relative_rmse,
+                             "max_iteration": cfg.icp_max_iteration},
+            "seed": cfg.seed,
         }
     )
     warn_if_frames_differ(m)
