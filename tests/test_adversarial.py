@@ -243,3 +243,22 @@ def test_dtu_bad_world_mat_is_one_line_and_writes_nothing(tmp_path, monkeypatch,
     msg = one_line(run_cli(["prepare", "--from", "dtu", scan, "-o", tmp_path / "s"], monkeypatch, capsys))
     assert "cameras_sphere.npz" in msg and "world_mat_2" in msg and needle in msg
     assert not (tmp_path / "s").exists() and [p.name for p in tmp_path.iterdir()] == ["scan"]
+
+
+def test_fit_never_overwrites_another_runs_files(tiny_scene, tmp_path):
+    from conftest import TINY
+
+    from neudon_core.errors import InputError
+    from neudon_core.train import fit, resolve_config
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{\"theirs\": 1}")
+    (run / "log.jsonl").write_text("{\"step\": 500}\n")
+    (run / "run.json").write_text(json.dumps({"step": 500, "status": "running"}))
+    cfg = resolve_config("neudonatello", "cpu", 4, TINY)
+    with pytest.raises(InputError, match="holds another run's config.json and log.jsonl"):
+        fit(tiny_scene, run, cfg, show_progress=False)
+    assert (run / "config.json").read_text() == "{\"theirs\": 1}"
+    (run / "run.json").write_text(json.dumps({"step": 0, "status": "running"}))  # died before its first checkpoint
+    assert fit(tiny_scene, run, cfg, show_progress=False).step == 4

@@ -355,6 +355,20 @@ def _check_same_scene(run_dir: Path, info: dict, scene: Scene) -> None:
         raise InputError(f"{run_dir}: this run was trained on {info['scene']}, not {scene.root}; resume with that scene")
 
 
+def _check_no_other_run(run_dir: Path) -> None:
+    """A new run never overwrites another run's log and config; a start that died before its first
+    checkpoint (run.json at step 0) may be restarted in place."""
+    present = [n for n in (runs.CONFIG, runs.LOG) if (run_dir / n).is_file()]
+    if not present:
+        return
+    try:
+        step = int(runs.read_run_info(run_dir).get("step", 1))
+    except (InputError, TypeError, ValueError):
+        step = 1
+    if step > 0:
+        raise InputError(f"{run_dir}: folder holds another run's {' and '.join(present)}; choose another folder")
+
+
 def _write_info(run_dir: Path, scene: Scene, cfg: Config, step: int, status: str, **extra) -> None:
     info = {"scene": str(Path(scene.root).resolve()), "scene_sha256": scene_hash(scene), "preset": cfg.preset,
             "profile": cfg.profile, "step": step, "iters": cfg.train.iters, "status": status, **extra}
@@ -404,6 +418,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         cfg = config
         if runs.checkpoint_path(run_dir).is_file():
             raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
+        _check_no_other_run(run_dir)
     bg_reason = resolve_background(cfg, scene)  # before the config check: a saved run's config is resolved
     if resume:
         ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
