@@ -24,7 +24,7 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     ext = suffix if suffix is not None else target.suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.tmp-", suffix=ext, dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}{TEMP_MARK}", suffix=ext, dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -37,6 +37,22 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+TEMP_MARK = ".tmp-"
+
+
+def sweep_stale(folder: str | os.PathLike) -> int:
+    """Remove temp files an interrupted atomic write left in `folder` (call where one writer owns it)."""
+    n = 0
+    for p in Path(folder).glob(f".*{TEMP_MARK}*"):
+        if p.is_file():
+            try:
+                p.unlink()
+                n += 1
+            except OSError:
+                pass
+    return n
 
 
 def _umask() -> int:

@@ -261,4 +261,8 @@ def test_fit_never_overwrites_another_runs_files(tiny_scene, tmp_path):
         fit(tiny_scene, run, cfg, show_progress=False)
     assert (run / "config.json").read_text() == "{\"theirs\": 1}"
     (run / "run.json").write_text(json.dumps({"step": 0, "status": "running"}))  # died before its first checkpoint
+    (run / "checkpoints").mkdir()
+    stale = run / "checkpoints" / ".last.tmp-abc123.pt"  # what a kill -9 in the middle of a save leaves
+    stale.write_bytes(b"half a checkpoint")
     assert fit(tiny_scene, run, cfg, show_progress=False).step == 4
+    assert not stale.exists()

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import runs
-from ..atomic import write_json, write_text
+from ..atomic import sweep_stale, write_json, write_text
 from ..device import pick_device
 from ..errors import InputError, TrainingError
 from ..fields.fieldset import FieldSet
@@ -436,6 +436,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         set_rng_state(ck["rng"])
         _trim_log(run_dir, trainer.step_i)
     run_dir.mkdir(parents=True, exist_ok=True)
+    for folder in (run_dir, runs.checkpoint_path(run_dir).parent):  # a kill -9 mid-write leaves its temp file
+        sweep_stale(folder)
     write_json(run_dir / runs.CONFIG, cfg.to_dict())
     end = cfg.train.iters if stop_at is None else min(cfg.train.iters, stop_at)
     tc = cfg.train
