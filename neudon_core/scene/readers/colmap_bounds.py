@@ -69,9 +69,36 @@ def check_points(path: Path) -> None:
         r.skip(8 * r.count("track elements of a point", 8))
 
 
+def check_rigs(path: Path) -> None:
+    """rigs.bin (COLMAP >= 3.12): per rig an id, a sensor count, the reference sensor, the others with a pose flag."""
+    r = _Reader(path)
+    for _ in range(r.count("rigs", 8)):
+        _, n_sensors = r.take("<II")
+        if n_sensors > (len(r.data) - r.pos) // 8 + 1:
+            raise InputError(f"{path}: claims {n_sensors} sensors in a rig, more than its {len(r.data)} bytes can hold")
+        if n_sensors > 0:
+            r.skip(8)
+        for _ in range(max(0, n_sensors - 1)):
+            _, _, has_pose = r.take("<iIB")
+            if has_pose:
+                r.skip(56)
+
+
+def check_frames(path: Path) -> None:
+    """frames.bin (COLMAP >= 3.12): per frame ids, a pose and its data ids (16 bytes each)."""
+    r = _Reader(path)
+    for _ in range(r.count("frames", 68)):
+        r.skip(4 + 4 + 56)
+        (n,) = r.take("<I")
+        if n * 16 > len(r.data) - r.pos:
+            raise InputError(f"{path}: claims {n} data ids in a frame, more than its {len(r.data)} bytes can hold")
+        r.skip(16 * n)
+
+
 def check_binary_model(model_dir: Path) -> None:
     """Raise InputError for a binary model whose counts do not fit its files (text models are left to pycolmap)."""
-    for name, check in (("cameras.bin", check_cameras), ("images.bin", check_images), ("points3D.bin", check_points)):
+    for name, check in (("rigs.bin", check_rigs), ("frames.bin", check_frames), ("cameras.bin", check_cameras),
+                        ("images.bin", check_images), ("points3D.bin", check_points)):
         p = Path(model_dir) / name
         if p.is_file():
             check(p)
