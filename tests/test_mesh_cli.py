@@ -129,3 +129,24 @@ def test_mesh_output_is_a_ply_and_foreign_files_are_not_overwritten(tmp_path, ne
     msg = one_line_error(neudon("mesh", run, "--res", "16", "-o", tmp_path / "theirs.ply"))
     assert "not written by neudon mesh" in msg and "--force" in msg
     assert (tmp_path / "theirs.ply").read_bytes().startswith(b"ply\nformat ascii")
+
+
+def test_mesh_exports_by_suffix_and_decimates(tmp_path, monkeypatch, neudon):
+    _fake_loader(monkeypatch)
+    run = make_run(tmp_path)
+    assert neudon("mesh", run, "--res", "45", "--block", "16")[0] == 0
+    ply = trimesh.load(run / "mesh.ply", process=False)
+    for ext in ("obj", "glb", "off", "stl"):
+        out = tmp_path / f"m.{ext}"
+        assert neudon("mesh", run, "--res", "45", "--block", "16", "-o", out)[0] == 0
+        m = trimesh.load(out, force="mesh", process=False)
+        assert len(m.faces) == len(ply.faces)
+        u = np.unique(np.round(m.vertices, 4), axis=0)  # STL stores three vertices per face
+        assert len(u) == len(ply.vertices) and np.abs(u - np.unique(np.round(ply.vertices, 4), axis=0)).max() < 2e-4
+    assert neudon("mesh", run, "--res", "45", "--block", "16", "-o", tmp_path / "m.obj")[0] == 0  # ours: replaced
+    code, err = neudon("mesh", run, "--res", "45", "--block", "16", "--target-faces", "500", "-o", tmp_path / "small.ply")
+    assert code == 0, err
+    small = trimesh.load(tmp_path / "small.ply", process=False)
+    assert 0 < len(small.faces) <= 520 and "sdf_variance" in small.metadata["_ply_raw"]["vertex"]["data"].dtype.names
+    r = np.linalg.norm(small.vertices - _Scene.normalization.center, axis=1)
+    assert np.abs(r - 1.2).max() < 0.05  # still the sphere

@@ -36,12 +36,20 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         uncertainty: bool = typer.Option(True, "--uncertainty/--no-uncertainty", help="per-vertex SDF variance property"),
         margin: float = typer.Option(2.0, "--margin", help="narrow-band safety factor on the Lipschitz bound (>= 1)"),
         device: str = typer.Option("auto", "--device", help="auto, cpu or cuda"),
-        output: Optional[Path] = typer.Option(None, "-o", "--output", help="output .ply [default: RUN/mesh.ply]"),
+        output: Optional[Path] = typer.Option(None, "-o", "--output", help="output .ply (with SDF variance), .obj, .glb, .off or "
+                                              ".stl, by suffix [default: RUN/mesh.ply]"),
         force: bool = typer.Option(False, "--force", help="overwrite an output file that neudon mesh did not write"),
+        target_faces: int = typer.Option(0, "--target-faces", help="decimate to about this many faces (quadric edge "
+                                         "collapse; colours and variance are read again at the kept vertices) [default: "
+                                         "0, no decimation]"),
     ) -> None:
         from neudon_core.mesh.options import parse_bounds, parse_positive_int
         from neudon_core.mesh.runs import mesh_run
 
+        if target_faces < 0:
+            from neudon_core.errors import ConfigError
+
+            raise ConfigError(f"--target-faces must be >= 0 (0: no decimation), got {target_faces}")
         opts = dict(
             res=parse_positive_int(res, "--res"),
             block=parse_positive_int(block, "--block"),
@@ -52,7 +60,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             uncertainty=uncertainty,
             margin=margin,
         )
-        out, result = mesh_run(run, output=output, device=device, keep_hidden=keep_hidden, force=force, **opts)
+        out, result = mesh_run(run, output=output, device=device, keep_hidden=keep_hidden, force=force,
+                               target_faces=target_faces, **opts)
         s = result.stats
         console.print(
             _summary(
@@ -62,6 +71,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                     ("faces", f"{s['faces']:,}"),
                     ("faces outside the unit sphere (dropped)", f"{s.get('faces_outside_roi', 0):,}"),
                     ("faces no camera sees (dropped)", f"{s.get('faces_hidden', 0):,}"),
+                    *([("faces before decimation", f"{s['faces_before_decimation']:,}")] if "faces_before_decimation" in s else []),
                     ("SDF samples", f"{s['sdf_samples']:,} ({100 * s['sdf_samples'] / s['dense_samples']:.3f}% of dense)"),
                     ("blocks with surface", f"{s['blocks_with_surface']} / {s['blocks_total']}"),
                     ("time", f"{s['seconds']:.1f} s"),

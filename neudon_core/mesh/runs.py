@@ -28,11 +28,13 @@ def check_mesh_output(out: Path, force: bool = False) -> None:
     """Before any work: the output is a .ply, and an existing file is replaced only if neudon wrote it (or force)."""
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: output path is a folder, expected a .ply file name")
-    if out.suffix.lower() != ".ply":
-        raise InputError(f"{out}: neudon mesh writes PLY; name the output *.ply")
+    from .export import FORMATS, MARKED
+
+    if out.suffix.lower() not in FORMATS:
+        raise InputError(f"{out}: neudon mesh writes {', '.join(FORMATS)}; name the output with one of them")
     if out.is_file() and not force:
         try:
-            head = out.open("rb").read(4096)
+            head = out.open("rb").read(4096) if out.suffix.lower() in MARKED else b""
         except OSError:
             head = b""
         if b"neudon mesh" not in head:
@@ -51,16 +53,19 @@ def mesh_run(
     progress: bool = True,
     keep_hidden: bool = False,
     force: bool = False,
+    target_faces: int = 0,
     **mesh_options: Any,
 ) -> tuple[Path, Any]:
-    """Mesh a trained run into a world-frame PLY (default RUN/mesh.ply); -> (path, MeshResult).
+    """Mesh a trained run into a world-frame mesh file (default RUN/mesh.ply); -> (path, MeshResult).
 
     Connected components that no camera of the scene sees are dropped unless `keep_hidden`
-    (mesh.visibility says why)."""
+    (mesh.visibility says why); `target_faces` > 0 decimates, and the attributes are then read from the
+    field at the decimated vertices."""
     from ..device import pick_device
     from ..runs import MESH
+    from .attributes import vertex_attributes
+    from .export import decimate, write_mesh
     from .narrowband import NoSurfaceError, extract_mesh
-    from .ply import write_ply
 
     run_dir = check_run(run_dir)
     out = Path(output) if output is not None else run_dir / MESH
@@ -68,6 +73,9 @@ def mesh_run(
     field, scene = load_run_field(run_dir, pick_device(device))
     if "roi" not in mesh_options:  # rays of objects and outdoor foregrounds stay inside the unit sphere
         mesh_options["roi"] = "box" if getattr(scene, "kind", "object") == "indoor" else "sphere"
+    want = {"colors": mesh_options.get("colors", True), "uncertainty": mesh_options.get("uncertainty", True)}
+    if target_faces > 0:  # attributes after decimation, at the vertices that remain
+        mesh_options.update(colors=False, uncertainty=False)
     try:
         result = extract_mesh(field, progress=progress, **mesh_options)
     except NoSurfaceError as e:
@@ -77,11 +85,18 @@ def mesh_run(
     result.stats["faces_hidden"] = 0
     if not keep_hidden:
         world = _drop_hidden(world, result, [f.camera for f in getattr(scene, "frames", [])])
+    if target_faces > 0:
+        result.stats["faces_before_decimation"] = int(len(result.faces))
+        if len(result.faces) > target_faces:
+            result.vertices, result.faces = decimate(result.vertices, result.faces, target_faces)
+            world = nz.to_world(result.vertices)
+        result.colors, result.variance = vertex_attributes(field, result.vertices, progress=progress, **want)
+        result.stats["vertices"], result.stats["faces"] = int(len(result.vertices)), int(len(result.faces))
     variance = None if result.variance is None else world_variance(result.variance, nz.scale)
     comment = f"neudon mesh of {run_dir.name}, world frame"
     if variance is not None:
         comment += f"; {VARIANCE_NOTE} (normalised-frame variance x {1.0 / nz.scale**2:.6g})"
-    write_ply(out, world, result.faces, result.colors, variance, comment=comment)
+    write_mesh(out, world, result.faces, result.colors, variance, comment=comment)
     result.stats["output"] = str(out)
     return out, result
 
