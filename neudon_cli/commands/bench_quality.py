@@ -20,7 +20,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     @bench.command("quality", help="Ablation ladder and seed baselines on the built-in object and room scenes "
                                    "(Acc, Comp, Chamfer, P, R, F1, AUSE) plus the N_mc sweep; resumable, ~hours on 2 cores.")
     def bench_quality_cmd(
-        out: Path = typer.Option(Path("bench-quality"), "-o", "--out", help="working folder (scenes, runs, cached results)"),
+        out: Path = typer.Option(Path("bench-quality"), "-o", "--output", "--out", help="working folder (scenes, runs, cached results)"),
         scenes: str = typer.Option("object,room,icl", "--scenes", help="object, room (built-in), icl (icl_livingroom1 from --data)"),
         seeds: int = typer.Option(1, "--seeds", help="training seeds of baseline and neudonatello (mean and spread)"),
         realism: str = typer.Option("realistic", "--realism", help="built-in scenes: realistic (noise, exposure, "

@@ -17,7 +17,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                 "through prepare -> fit -> mesh at the default fit: held-out PSNR, mesh sanity, time, "
                                 "a picture each; resumable, ~15-25 min per capture on 2 cores.")
     def bench_real_cmd(
-        out: Path = typer.Option(Path("bench-real"), "-o", "--out", help="working folder (scenes, runs, cached results)"),
+        out: Path = typer.Option(Path("bench-real"), "-o", "--output", "--out", help="working folder (scenes, runs, cached results)"),
         data: Path = typer.Option(Path("../shared/data"), "--data", help="the shared data folder"),
         captures: str = typer.Option(",".join(_names()), "--captures", help="comma-separated capture names"),
         preset: str = typer.Option("neudonatello", "--preset"),

@@ -19,7 +19,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         run: Path = typer.Argument(..., help="a run folder with mesh.ply (neudon fit + neudon mesh)"),
         views: int = typer.Option(2, "--views", help="held-out views to render"),
         width: int = typer.Option(160, "--width", help="render width of each view"),
-        out: Optional[Path] = typer.Option(None, "-o", "--out", help="where uncertainty.json and the PNGs go "
+        out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="where uncertainty.json and the PNGs go "
                                            "[default: RUN/uncertainty]"),
     ) -> None:
         from neudon_core.bench.uncertainty import UncertaintyBenchConfig, rich_tables, run_uncertainty_bench

@@ -49,7 +49,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         n_points: Optional[int] = typer.Option(None, "--n-points", help="Points sampled per mesh (default 200k; T&T: mesh vertices)."),
         density: Optional[float] = typer.Option(None, "--density", help="Sample this many points per unit area instead of --n-points."),
         seed: int = typer.Option(0, "--seed", help="Sampling seed."),
-        out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder."),
+        out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="Output folder."),
         allow_non_manifold: bool = typer.Option(False, "--allow-non-manifold", help="Evaluate a non-manifold mesh (warning only)."),
         no_ply: bool = typer.Option(False, "--no-ply", help="Skip the error-coloured PLYs."),
     ) -> None:
@@ -128,7 +128,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     def bench_eval(
         sizes: List[int] = typer.Option([20_000, 100_000, 400_000], "--size", help="Points per side; repeat."),
         repeats: int = typer.Option(3, "--repeats"),
-        out: Path = typer.Option(Path("bench_eval.json"), "--out", "-o"),
+        out: Path = typer.Option(Path("bench_eval.json"), "-o", "--output", "--out"),
     ) -> None:
         from neudon_core.evaluate.bench import bench_table, run_bench
 

@@ -15,7 +15,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("fit", help="Train the uncertainty-aware neural SDF on a scene folder (both stages in one run).")
     def fit_cmd(
         scene: Path = typer.Argument(..., help="scene folder (with scene.json)"),
-        out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder (default: runs/<scene>-<preset>)"),
+        out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="run folder (default: runs/<scene>-<preset>)"),
         preset: Optional[str] = typer.Option(None, "--preset", "-p", help="neudonatello (default), baseline, n, na, position, position+direction, volsdf, neus, neuralangelo"),
         profile: Optional[str] = typer.Option(None, "--profile", help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
         iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it)"),

@@ -226,8 +226,9 @@ class Trainer:
 
     # ---- whole images ----------------------------------------------------------------------------
     @torch.no_grad()
-    def render_image(self, frame_index: int, width: int = 0) -> dict[str, np.ndarray]:
-        """RGB, depth, normal, SDF-variance and scale maps of one frame (mean appearance embedding)."""
+    def render_image(self, frame_index: int, width: int = 0, on_chunk=None) -> dict[str, np.ndarray]:
+        """RGB, depth, normal, SDF-variance and scale maps of one frame (mean appearance embedding);
+        `on_chunk(done, total)` after each chunk of rays (a progress bar)."""
         rays, (H, W), gt, c2w = image_rays(self.scene, frame_index, self.device, width)
         st = self.render_state(self.step_i, training=False)
         keys = ("rgb", "depth", "normal", "acc", "var_map", "scale_map")
@@ -240,6 +241,8 @@ class Trainer:
             for k in keys:
                 if k in out:
                     acc[k].append(out[k])
+            if on_chunk is not None:
+                on_chunk(min(n, i + self.cfg.train.chunk), n)
         res = {k: torch.cat(v).reshape(H, W, -1).squeeze(-1).cpu().numpy() for k, v in acc.items() if v}
         # normals in camera axes read better (x right, y down, z forward)
         nrm = torch.from_numpy(res["normal"]).to(self.device).reshape(-1, 3) @ c2w[:3, :3]
@@ -247,25 +250,35 @@ class Trainer:
         res["gt"] = gt.cpu().numpy()
         return res
 
-    def evaluate(self, n_views: int, width: int = 0) -> float | None:
+    def evaluate(self, n_views: int, width: int = 0, progress: bool = False) -> float | None:
         test = self.scene.split_indices("test")
         if not test or n_views <= 0:
             return None
         pick = [test[int(round(i))] for i in np.linspace(0, len(test) - 1, min(n_views, len(test)))]
         rng = torch.get_rng_state()
         mses, mses_mask = [], []
-        for i in pick:
-            r = self.render_image(i, width)
-            se = ((np.clip(r["rgb"], 0, 1) - r["gt"]) ** 2).mean(-1)
-            mses.append(float(se.mean()))
-            m = self.scene.load_mask(i)
-            if m is not None:
-                if m.shape != se.shape:
-                    import cv2
+        bar = make_progress(transient=True) if progress else None
+        task = None
+        if bar is not None:  # full-size held-out views take minutes on a CPU: say so
+            bar.start()
+            task = bar.add_task(f"held-out views ({len(pick)})", total=len(pick), status="")
+        try:
+            for k, i in enumerate(pick):
+                r = self.render_image(i, width, None if bar is None else
+                                      (lambda d, t, k=k: bar.update(task, completed=k + d / t)))
+                se = ((np.clip(r["rgb"], 0, 1) - r["gt"]) ** 2).mean(-1)
+                mses.append(float(se.mean()))
+                m = self.scene.load_mask(i)
+                if m is not None:
+                    if m.shape != se.shape:
+                        import cv2
 
-                    m = cv2.resize(m.astype(np.uint8), (se.shape[1], se.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
-                if m.any():
-                    mses_mask.append(float(se[m].mean()))
+                        m = cv2.resize(m.astype(np.uint8), (se.shape[1], se.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
+                    if m.any():
+                        mses_mask.append(float(se[m].mean()))
+        finally:
+            if bar is not None:
+                bar.stop()
         torch.set_rng_state(rng)
         to_db = lambda ms: float(np.mean([-10 * math.log10(max(v, 1e-12)) for v in ms]))  # noqa: E731
         self.last_eval = {"psnr": to_db(mses)}
@@ -515,7 +528,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         save("stopped")
         return FitResult(run_dir, trainer.step_i, "stopped", wall, spi, None, last, warnings=warnings)
     save("evaluating")
-    psnr = trainer.evaluate(tc.eval_views, tc.eval_width)
+    psnr = trainer.evaluate(tc.eval_views, tc.eval_width, progress=show_progress)
     if tc.preview_every > 0:
         save_preview(trainer, run_dir, preview_frame)
     if not times and prev_info.get("s_per_it"):  # a finished run opened again: keep its own speed and time
