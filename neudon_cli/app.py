@@ -30,8 +30,10 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    rich_markup_mode=None,  # help strings are plain text: "[default: ...]" must not vanish as markup
 )
-bench_app = typer.Typer(help="Benchmarks: speed, memory and quality, measured as ratios in one run.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks: speed, memory and quality, measured as ratios in one run.", no_args_is_help=True,
+                        rich_markup_mode=None)
 app.add_typer(bench_app, name="bench")
 
 # Order fixes the order in `neudon --help`; any further module in commands/ is registered after these.

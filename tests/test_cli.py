@@ -32,3 +32,16 @@ def test_unknown_command_is_a_usage_error():
     r = run_cli("no-such-command")
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
+
+
+def test_preset_help_names_every_preset():
+    from neudon_cli.helptext import PRESET_HELP
+    from neudon_core.train.config import PRESETS
+
+    named = {p.split(" (")[0].strip() for p in PRESET_HELP.split(", ")}
+    assert named == set(PRESETS)
+
+
+def test_help_keeps_bracketed_defaults():
+    r = run_cli("mesh", "--help")
+    assert "[default: RUN/mesh.ply]" in " ".join(r.stdout.split()) and "--keep-hidden" in r.stdout

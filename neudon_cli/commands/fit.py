@@ -8,6 +8,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
+from neudon_cli.helptext import PRESET_HELP
 from neudon_core.progress import console
 
 
@@ -16,7 +17,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     def fit_cmd(
         scene: Path = typer.Argument(..., help="scene folder (with scene.json)"),
         out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="run folder (default: runs/<scene>-<preset>)"),
-        preset: Optional[str] = typer.Option(None, "--preset", "-p", help="neudonatello (default), baseline, n, na, position, position+direction, volsdf, neus, neuralangelo"),
+        preset: Optional[str] = typer.Option(None, "--preset", "-p", help=PRESET_HELP),
         profile: Optional[str] = typer.Option(None, "--profile", help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
         iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it)"),
         set_: List[str] = typer.Option([], "--set", help="config override key=value, repeatable (e.g. loss.nll=0.02)"),
