@@ -191,3 +191,22 @@ def test_transforms_distortion_matches_colmap_undistorter(tmp_path):
     naive = ij + 0.5 - (np.array([60.0, 45.0]) - [f.camera.cx, f.camera.cy])  # blob left where it was drawn
     assert np.linalg.norm(uv[0] - naive) > 1.0  # ignoring the distortion would miss by more than a pixel
     assert (f.camera.width, f.camera.height) != (w, h) or not np.isclose(f.camera.cx, 60.0)
+
+
+def test_user_region_of_interest(tmp_path, monkeypatch, capsys):
+    from test_readers_util import run_cli
+
+    js = _transforms(tmp_path / "a")
+    est = read_scene("transforms", js, tmp_path / "est")
+    code, err = run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s", "--center", "0.5,-1,2", "--radius", "4"],
+                        monkeypatch, capsys)
+    assert code == 0, err
+    s = Scene.load(tmp_path / "s")
+    assert np.allclose(s.normalization.center, [0.5, -1, 2]) and s.normalization.scale == pytest.approx(0.25)
+    assert "user" in s.source["region_of_interest"]
+    code, err = run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "r", "--radius", "3"], monkeypatch, capsys)
+    r = Scene.load(tmp_path / "r")  # only the radius: the estimated centre stays
+    assert code == 0 and np.allclose(r.normalization.center, est.normalization.center) and r.normalization.scale == pytest.approx(1 / 3)
+    for bad in (["--center", "1,2"], ["--radius", "-1"], ["--center", "1,nan,2"]):
+        code, err = run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "x", *bad], monkeypatch, capsys)
+        assert code == 2 and ("--center" in err or "--radius" in err), err

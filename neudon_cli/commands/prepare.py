@@ -44,6 +44,20 @@ def _summary(scene, rep=None) -> Table:
     return t
 
 
+def _triple(text: Optional[str], what: str):
+    if text is None:
+        return None
+    from neudon_core.errors import ConfigError
+
+    try:
+        vals = tuple(float(v) for v in text.replace(" ", "").split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3:
+        raise ConfigError(f"{what} must be three numbers x,y,z, got {text!r}")
+    return vals
+
+
 def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("prepare")
     def prepare_cmd(
@@ -63,6 +77,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         min_registered: float = typer.Option(0.5, "--min-registered", help="SfM: least share of images to register."),
         no_masks: bool = typer.Option(False, "--no-masks", help="Drop the source's masks (RGBA alpha or mask files): "
                                       "train as an unmasked capture."),
+        center: Optional[str] = typer.Option(None, "--center", help="Region of interest centre x,y,z in the input's world "
+                                             "units (default: estimated; see the summary's normalisation)."),
+        radius: Optional[float] = typer.Option(None, "--radius", help="Region of interest radius in world units (objects: "
+                                               "the sphere the SDF lives in; indoor: half the box side)."),
         force: bool = typer.Option(False, "--force", help="Replace a scene already in the output folder (a folder "
                                    "holding anything else is never written into)."),
         bg_model: Optional[str] = typer.Option(None, "--bg-model", help="Record the background model for fit: none | "
@@ -77,7 +95,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         if bg_model is not None and bg_model not in BACKGROUND_MODELS:
             raise ConfigError(f"--bg-model must be one of {', '.join(BACKGROUND_MODELS)}, got {bg_model!r}")
         opts = ReaderOptions(kind=kind, test_every=test_every, background=background, images=images,
-                             masks=not no_masks, bg_model=bg_model)
+                             masks=not no_masks, bg_model=bg_model, center=_triple(center, "--center"), radius=radius)
         if from_ is not None:
             scene = read_scene(from_, path, output, opts, force=force)
             console.print(_summary(scene))

@@ -34,6 +34,8 @@ class ReaderOptions:
     images: Path | None = None  # image folder when it is not where the format expects it
     masks: bool = True  # False: drop the source's masks (alpha stays composited), train as an unmasked capture
     bg_model: str | None = None  # background model recorded in scene.json for `fit` (none | constant | nerf++)
+    center: tuple | None = None  # the region of interest's centre in world units (None: estimated)
+    radius: float | None = None  # its radius (objects: the unit sphere; indoor: the half side of the box)
 
     def scene_kind(self, default: str) -> str:
         k = self.kind or default
@@ -163,6 +165,21 @@ def scene_mask_name(name: str, where: Path | str = "dataset") -> str:
     return (Path(MASKS_DIR) / Path(confined_name(name, where, "mask")).with_suffix(".png")).as_posix()
 
 
+def user_normalization(opts: ReaderOptions, given: Normalization | None, kind: str, frames: list[Frame],
+                       points: np.ndarray | None) -> Normalization:
+    """--center / --radius, each falling back to the estimate (or the source's own) when not given."""
+    import math
+
+    base = given or compute_normalization(kind, [f.camera for f in frames], points, opts.normalize)
+    center = np.asarray(opts.center if opts.center is not None else base.center, dtype=np.float64)
+    radius = float(opts.radius) if opts.radius is not None else 1.0 / base.scale
+    if center.shape != (3,) or not np.isfinite(center).all():
+        raise InputError(f"--center must be three finite numbers x,y,z, got {opts.center!r}")
+    if not (math.isfinite(radius) and radius > 0):
+        raise InputError(f"--radius must be a positive number, got {opts.radius!r}")
+    return Normalization(center=center, scale=1.0 / radius)
+
+
 def finish_scene(
     out: Path,
     frames: list[Frame],
@@ -187,6 +204,9 @@ def finish_scene(
         if md.is_dir() and not any(md.rglob("*.*")):
             shutil.rmtree(md)
     src = dict(source or {})
+    if opts.center is not None or opts.radius is not None:
+        normalization = user_normalization(opts, normalization, kind, frames, points)
+        src["region_of_interest"] = "set by the user (--center / --radius)"
     if normalization is None:
         if kind in ("indoor", "outdoor") and (points is None or len(points) < opts.normalize.min_points):
             from ..triangulate import triangulate_posed
