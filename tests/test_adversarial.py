@@ -266,3 +266,12 @@ def test_fit_never_overwrites_another_runs_files(tiny_scene, tmp_path):
     stale.write_bytes(b"half a checkpoint")
     assert fit(tiny_scene, run, cfg, show_progress=False).step == 4
     assert not stale.exists()
+
+
+def test_images_too_large_for_memory_are_refused_with_advice(tiny_scene, tmp_path, monkeypatch, capsys):
+    from neudon_core import memory
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 1000)
+    msg = one_line(run_cli(["fit", tiny_scene, "-o", tmp_path / "r", "--set", "train.iters=2"], monkeypatch, capsys))
+    assert "scene.json" in msg and "train images" in msg and "--downscale" in msg
+    assert "--downscale must be" in one_line(run_cli(["fit", tiny_scene, "-o", tmp_path / "r", "--downscale", "0"], monkeypatch, capsys))

@@ -128,9 +128,9 @@ def test_vertex_attributes_come_from_the_field():
 
 
 def test_a_resolution_too_large_for_memory_is_refused_before_work(monkeypatch):
-    from neudon_core.mesh import narrowband
+    from neudon_core import memory
 
-    monkeypatch.setattr(narrowband, "available_bytes", lambda: 2**30)
+    monkeypatch.setattr(memory, "available_bytes", lambda: 2**30)
     with pytest.raises(ConfigError, match=r"--res 100000: the coarse pass .* needs about .* GiB, 1.0 GiB are available"):
         extract_mesh(SphereSDF(0.5), res=100_000, colors=False, uncertainty=False, progress=False)
     with pytest.raises(ConfigError, match=r"--res 4096: a mesh of about \d+M vertices needs"):

@@ -24,9 +24,18 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         resume: bool = typer.Option(False, "--resume", help="continue the run in --out exactly where it stopped"),
         stop_at: Optional[int] = typer.Option(None, "--stop-at", help="stop after this step with a checkpoint"),
         device: Optional[str] = typer.Option(None, "--device", help="cuda, cpu or auto"),
+        downscale: Optional[int] = typer.Option(None, "--downscale", help="train on images shrunk by this integer "
+                                                "factor (= --set train.downscale=N; the cpu profile picks one itself)"),
     ) -> None:
         from neudon_core.scene.model import Scene
         from neudon_core.train import fit, resolve_config
+
+        if downscale is not None:
+            if downscale < 1:
+                from neudon_core.errors import ConfigError
+
+                raise ConfigError(f"--downscale must be a positive integer, got {downscale}")
+            set_ = [*set_, f"train.downscale={downscale}"]
 
         Scene.load(scene)  # a scene that fails validation stops here, before anything is printed or written
         run_dir = out or Path("runs") / f"{scene.resolve().name}-{preset or 'neudonatello'}"

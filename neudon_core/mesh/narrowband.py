@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError, InputError
+from .. import memory
 from ..progress import make_progress
 
 # the 8 child / corner offsets of a cell
@@ -410,23 +411,9 @@ COARSE_BYTES = 80  # per coarse cell: index triple (int64), centre (float64, and
 MESH_BYTES = 200  # per output vertex at the merge: vertex, edge key, about two faces, unique()'s copies
 
 
-def available_bytes() -> int | None:
-    """MemAvailable of /proc/meminfo (Linux); None where unknown (then nothing is refused)."""
-    try:
-        for line in open("/proc/meminfo"):
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
 def check_memory(need: float, what: str) -> None:
     """Refuse, with the estimate, before an allocation this machine cannot hold (not after minutes of work)."""
-    have = available_bytes()
-    if have is not None and need > have:
-        raise ConfigError(f"{what} needs about {need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB are available; "
-                          "lower --res or mesh a smaller --bounds")
+    memory.check_memory(need, what, "lower --res or mesh a smaller --bounds")
 
 
 def peak_rss_mb() -> float:

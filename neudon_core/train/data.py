@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..memory import check_memory
 from ..render.rays import camera_arrays, near_far_box, near_far_sphere, pixel_rays
+
+PIXEL_BYTES = 10  # host bytes per training pixel at the peak: RGB and mask kept (4), concatenation copies (4), slack
 
 
 class RaySource:
@@ -20,6 +23,9 @@ class RaySource:
         self.c2w = torch.tensor(c2w, dtype=torch.float32, device=device)
         rgbs, masks, sizes = [], [], []
         have_masks = all(scene.frames[i].mask is not None for i in self.indices)
+        px = sum(scene.frames[i].camera.width * scene.frames[i].camera.height for i in self.indices)
+        check_memory(px * PIXEL_BYTES, f"{scene.path}: {len(self.indices)} {split} images ({px / 1e6:.0f} Mpx)",
+                     "train on smaller images: fit --downscale N (or --set train.max_side=...)")
         for i in self.indices:
             img = scene.load_image(i)
             rgbs.append(np.round(img.reshape(-1, 3) * 255).astype(np.uint8))
@@ -33,6 +39,7 @@ class RaySource:
         self.offsets = torch.cat([torch.zeros(1, dtype=torch.long, device=device), torch.cumsum(counts, 0)])
         self.n_pixels = int(self.offsets[-1])
         self.bg_color, self.plain_outside = self._background_color()
+        self._inside: torch.Tensor | None = None  # flat indices of the pixels inside the masks (made on first use)
 
     def _background_color(self) -> tuple[torch.Tensor | None, bool]:
         """Masked objects: the colour behind the object (median of the masked-out pixels), and whether the
@@ -50,10 +57,19 @@ class RaySource:
         share = float(((sub - med).abs().max(-1).values <= PLAIN_TOL).float().mean())
         return med, share >= PLAIN_SHARE
 
-    def sample(self, n: int) -> dict:
-        """n random training rays (CPU RNG, so runs are identical across devices' RNG differences)."""
-        idx = torch.randint(self.n_pixels, (n,)).to(self.device)
-        return self.rays_for(idx)
+    def sample(self, n: int, inside_share: float = 0.0) -> dict:
+        """n random training rays (CPU RNG, so runs are identical across devices' RNG differences).
+
+        `inside_share` of them come from pixels inside the masks: where only those carry colour losses (DTU),
+        uniform rays spend a third of the batch on the mask term alone."""
+        n_in = int(round(n * inside_share)) if self.mask is not None else 0
+        idx = torch.randint(self.n_pixels, (n - n_in,))
+        if n_in > 0:
+            if self._inside is None:
+                self._inside = torch.nonzero(self.mask.cpu(), as_tuple=True)[0]
+            if len(self._inside):
+                idx = torch.cat([self._inside[torch.randint(len(self._inside), (n_in,))], idx])
+        return self.rays_for(idx.to(self.device))
 
     def rays_for(self, idx: torch.Tensor) -> dict:
         img = torch.searchsorted(self.offsets, idx, right=True) - 1
