@@ -274,3 +274,24 @@ def test_curvature_weight_follows_neuralangelo_schedule():
     ws = [S.curvature_weight(cfg, s) for s in range(warm_end, it, 50)]
     assert all(b <= a for a, b in zip(ws, ws[1:])) and ws[-1] < ws[0]
     assert S.curvature_weight(resolve_config("neus", "cpu"), it // 2) == 0.0  # no curvature term elsewhere
+
+
+def test_config_file_reproduces_a_run_and_takes_yaml(tmp_path):
+    from neudon_core.train.config import Config, load_config_file
+
+    saved = resolve_config("baseline", "cpu", 123, ["loss.nll=0.02", "proposal.samples=32,16"])
+    (tmp_path / "config.json").write_text(json.dumps(saved.to_dict()))
+    d = load_config_file(tmp_path / "config.json")
+    again = resolve_config(d["preset"], d["profile"], None, [], d)
+    assert config_diff(saved, again) == {} and again.preset == "baseline" and again.train.iters == 123
+    (tmp_path / "c.yaml").write_text("preset: neus\ntrain.iters: 77\nloss:\n  eikonal: 0.05\n")
+    y = load_config_file(tmp_path / "c.yaml")
+    c = resolve_config(y["preset"], "cpu", None, ["loss.eikonal=0.07"], y)
+    assert c.preset == "neus" and c.train.iters == 77 and c.loss.eikonal == 0.07  # --set wins over the file
+    (tmp_path / "bad.yaml").write_text("loss: [unclosed\n")
+    with pytest.raises(ConfigError, match="bad.yaml: not valid YAML"):
+        load_config_file(tmp_path / "bad.yaml")
+    (tmp_path / "k.json").write_text(json.dumps({"loss": {"nope": 1}}))
+    with pytest.raises(ConfigError, match="unknown config key 'loss.nope'"):
+        resolve_config("neudonatello", "cpu", None, [], load_config_file(tmp_path / "k.json"), "k.json")
+    assert isinstance(Config.from_dict(saved.to_dict()), Config)

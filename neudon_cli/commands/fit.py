@@ -24,6 +24,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         resume: bool = typer.Option(False, "--resume", help="continue the run in --out exactly where it stopped"),
         stop_at: Optional[int] = typer.Option(None, "--stop-at", help="stop after this step with a checkpoint"),
         device: Optional[str] = typer.Option(None, "--device", help="cuda, cpu or auto"),
+        config: Optional[Path] = typer.Option(None, "--config", help="a config file (a run's config.json, or YAML / JSON "
+                                              "with nested or dotted keys); --preset, --profile, --iters and --set "
+                                              "override it"),
         downscale: Optional[int] = typer.Option(None, "--downscale", help="train on images shrunk by this integer "
                                                 "factor (= --set train.downscale=N; the cpu profile picks one itself)"),
     ) -> None:
@@ -39,8 +42,16 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
         Scene.load(scene)  # a scene that fails validation stops here, before anything is printed or written
         run_dir = out or Path("runs") / f"{scene.resolve().name}-{preset or 'neudonatello'}"
-        explicit = preset is not None or profile is not None or iters is not None or bool(set_)
-        cfg = resolve_config(preset or "neudonatello", profile, iters, list(set_)) if (explicit or not resume) else None
+        file_values = None
+        if config is not None:
+            from neudon_core.train.config import load_config_file
+
+            file_values = load_config_file(config)
+            preset = preset or file_values.get("preset")
+            profile = profile or file_values.get("profile")
+        explicit = preset is not None or profile is not None or iters is not None or bool(set_) or config is not None
+        cfg = (resolve_config(preset or "neudonatello", profile, iters, list(set_), file_values, str(config))
+               if (explicit or not resume) else None)
 
         def header(c, step: int, dev: str, info: dict) -> None:
             console.print(f"[bold]fit[/] {scene} -> {run_dir}  preset [cyan]{c.preset}[/]  profile [cyan]{c.profile}[/]  "

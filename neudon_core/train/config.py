@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
@@ -288,9 +289,32 @@ def default_profile() -> str:
     return "paper" if torch.cuda.is_available() else "cpu"
 
 
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    """A config file for `fit --config`: JSON (a run's config.json) or YAML, nested or dotted keys."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read the config file ({e})") from None
+    try:
+        if path.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            d = yaml.safe_load(text)
+        else:
+            d = json.loads(text)
+    except Exception as e:  # json / yaml parse errors
+        raise ConfigError(f"{path}: not valid {'YAML' if path.suffix.lower() in ('.yaml', '.yml') else 'JSON'} "
+                          f"({str(e).splitlines()[0][:100] if str(e) else type(e).__name__})") from None
+    if not isinstance(d, dict):
+        raise ConfigError(f"{path}: a config file must hold a mapping of keys to values")
+    return d
+
+
 def resolve_config(preset: str = "neudonatello", profile: str | None = None, iters: int | None = None,
-                   overrides: list[str] | None = None) -> Config:
-    """Preset + profile + --iters + `--set key=value` overrides -> a validated Config."""
+                   overrides: list[str] | None = None, file_values: dict[str, Any] | None = None,
+                   file_name: str = "--config") -> Config:
+    """Preset + profile + a config file's values + --iters + `--set key=value` overrides -> a validated Config."""
     profile = profile or default_profile()
     if profile not in PROFILES:
         raise ConfigError(f"unknown profile {profile!r} (expected one of {', '.join(PROFILES)})")
@@ -300,6 +324,10 @@ def resolve_config(preset: str = "neudonatello", profile: str | None = None, ite
     if profile == "cpu":
         _apply_cpu(cfg)
     _apply_preset(cfg, preset)
+    for key, value in _flatten(dict(file_values or {})).items():
+        if key in ("preset", "profile") or key in RETIRED_KEYS:
+            continue
+        _set(cfg, key, value, source=file_name)
     if iters is not None:
         if iters <= 0:
             raise ConfigError(f"--iters must be positive, got {iters}")
