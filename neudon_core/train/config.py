@@ -1,32 +1,8 @@
 """Training configuration: dataclasses, the two profiles and the presets (METHOD.md, one value each).
 
-`paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller, so the demo object
-trains in about eleven minutes on 2 cores. Deviations of `cpu` from `paper` (sizes, schedules):
-- grid 8 levels x 4 features, table 2^16, finest 256 (paper: 16 x 8, 2^19, 2048): the cost is per
-  (point, level, corner); finer levels than the images' pixel footprint only added surface noise (measured);
-- MLPs 64 wide, colour 2 hidden layers (paper 256 / 4): CPU matmuls dominate otherwise;
-- proposal samples (64, 32) then 32 final (paper (256, 96) then 48);
-- N_mc kept at 10 (only the colour head runs per draw, on the samples with weight > 1e-3 in some draw);
-- learning rate 1e-2 decaying exponentially to 5% (paper: 1e-3, steps x0.1 at 53%/80%): at 1.4k iterations
-  lr 1e-3 never learned the textured parts (held-out PSNR 25 dB);
-- the scale bound's stage-2 end value 0.008 (paper 3e-4; stage 1 ends at the paper's 0.01 in both; the
-  shape, from infinity in each stage, is the paper's): with 32 final samples a scale below the sample
-  spacing left a lumpy surface (measured with the earlier global schedule: mean |SDF| on GT 1.02% -> 0.88%
-  of the radius, PSNR 25.8 -> 28.6 dB at 1.2k iterations going from 0.003 to 0.01; at 3.5k iterations
-  0.008 beat 0.01 and 0.006: 0.436% / 32.2 dB vs 0.475% / 31.8 dB and 0.437% / 30.6 dB);
-- (eikonal weight kept at the paper's 0.01: at 3.5k iterations the 0.1 of earlier, shorter cpu profiles
-  pulled the convex parts ~0.0036 inside the truth: mean |SDF| on GT 0.436% vs 0.376% of the radius;
-  0.003 gave 0.452%);
-- numerical gradients with the 4-tap tetrahedron stencil and step U(0, 0.02) (paper: 6 taps, U(0, 0.1)):
-  4 instead of 6 extra SDF evaluations per sample in stage 1;
-- no bias correction indoors (paper: ramp 0.001 -> 0.1): on the built-in room it dragged the surfaces
-  onto the cameras (after 400 iterations 100% of the cameras inside the solid with it, 0% without it;
-  3.5k iterations: F1@0.01 0.03 -> 0.25, held-out PSNR 25.1 -> 39.9 dB; started only at 30% of the run
-  it still put 21% of the cameras inside by 43%). With 32 final samples the weight peak t* sits up to a
-  sample spacing in front of the zero level, so max(f(t* + eps), 0) keeps pulling the surface forward;
-  objects keep it (their rays are masked to the silhouette and the mask loss holds the outline);
-- 3500 iterations (paper 300k; 0.19 s/it on 2 cores with the fused CPU grid kernels); stage switch at
-  half the run in both.
+`paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller and shorter, so the
+demo object trains in a quarter of an hour on 2 cores; what it changes and the measurements behind each
+change are in examples/cpu-profile.md.
 """
 
 from __future__ import annotations
