@@ -61,6 +61,10 @@ def test_bad_options_exit_2_before_sfm(tmp_path, monkeypatch, capsys):
     _one_clean_line(code, err, "unknown scene kind 'planet'")
     code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--from", "xyz"], monkeypatch, capsys)
     _one_clean_line(code, err, "unknown input format 'xyz'")
+    code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--camera-model", "fisheye9"], monkeypatch, capsys)
+    _one_clean_line(code, err, "--camera-model must be one of")
+    code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--mapper", "magic"], monkeypatch, capsys)
+    _one_clean_line(code, err, "--mapper one of")
 
 
 def test_sfm_registering_too_few_exits_2(tmp_path, monkeypatch, capsys):

@@ -74,6 +74,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         max_image_size: int = typer.Option(1200, "--max-image-size", help="SfM: longest side for SIFT (pixels)."),
         matcher: str = typer.Option("auto", "--matcher", help="SfM: exhaustive | sequential | auto."),
         camera_mode: str = typer.Option("auto", "--camera-mode", help="SfM: auto | single | per_image intrinsics."),
+        camera_model: str = typer.Option("SIMPLE_RADIAL", "--camera-model", help="SfM: COLMAP camera model (OPENCV for "
+                                         "phones and wide lenses; the images are undistorted to PINHOLE after)."),
+        mapper: str = typer.Option("incremental", "--mapper", help="SfM: incremental | global (GLOMAP, faster on large sets)."),
+        sfm_masks: Optional[Path] = typer.Option(None, "--sfm-masks", help="SfM: folder of <image name>.png masks; "
+                                                 "features only where the mask is nonzero (people, sky, the rig)."),
         min_registered: float = typer.Option(0.5, "--min-registered", help="SfM: least share of images to register."),
         no_masks: bool = typer.Option(False, "--no-masks", help="Drop the source's masks (RGBA alpha or mask files): "
                                       "train as an unmasked capture."),
@@ -103,7 +108,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from neudon_core.scene.prepare import SfmConfig, prepare
 
         cfg = SfmConfig(
-            max_image_size=max_image_size, matcher=matcher, camera_mode=camera_mode, min_registered_fraction=min_registered
+            max_image_size=max_image_size, matcher=matcher, camera_mode=camera_mode, min_registered_fraction=min_registered,
+            camera_model=camera_model.upper(), mapper=mapper, masks=sfm_masks,
         )
         scene, rep = prepare(path, output, cfg, opts, force=force)
         console.print(_summary(scene, rep))

@@ -24,6 +24,9 @@ from .readers.colmap import load_reconstruction, reconstruction_to_scene
 from .readers.common import ReaderOptions, check_images, list_images, require_count
 
 MATCHERS = ("auto", "exhaustive", "sequential")
+MAPPERS = ("incremental", "global")  # global: GLOMAP inside pycolmap (faster on large sets)
+CAMERA_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV", "OPENCV_FISHEYE",
+                 "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "THIN_PRISM_FISHEYE")
 _VIDEO_NAME = re.compile(r"(^|[_\-. ])(frame|frames|video|vid|clip)[_\-. ]?\d+|^\d{5,}$", re.IGNORECASE)
 
 
@@ -38,6 +41,9 @@ class SfmConfig:
     min_registered: int = 3
     min_registered_fraction: float = 0.5
     num_threads: int = -1  # -1: all cores
+    camera_model: str = "SIMPLE_RADIAL"  # COLMAP's default; OPENCV for phones with strong distortion
+    mapper: str = "incremental"
+    masks: Path | None = None  # folder of <image name>.png masks: SIFT ignores pixels where the mask is 0
 
 
 @dataclass
@@ -131,6 +137,16 @@ def run_sfm(images_dir: Path, names: list[str], work: Path, cfg: SfmConfig, log:
     db = work / "database.db"
     sparse = work / "sparse"
     sparse.mkdir(parents=True, exist_ok=True)
+    if cfg.camera_model not in CAMERA_MODELS:
+        raise ConfigError(f"unknown camera model {cfg.camera_model!r} (expected one of {', '.join(CAMERA_MODELS)})")
+    if cfg.mapper not in MAPPERS:
+        raise ConfigError(f"unknown mapper {cfg.mapper!r} (expected one of {', '.join(MAPPERS)})")
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = cfg.camera_model
+    if cfg.masks is not None:
+        if not Path(cfg.masks).is_dir():
+            raise InputError(f"{cfg.masks}: mask folder does not exist")
+        reader.mask_path = str(cfg.masks)
     modes = {"auto": pycolmap.CameraMode.AUTO, "single": pycolmap.CameraMode.SINGLE, "per_image": pycolmap.CameraMode.PER_IMAGE}
     if cfg.camera_mode not in modes:
         raise ConfigError(f"unknown camera mode {cfg.camera_mode!r} (expected one of {', '.join(modes)})")
@@ -145,7 +161,8 @@ def run_sfm(images_dir: Path, names: list[str], work: Path, cfg: SfmConfig, log:
         task = prog.add_task("features", total=n, status=f"SIFT, max {cfg.max_image_size}px")
         _run_polled(
             lambda: pycolmap.extract_features(
-                str(db), str(images_dir), image_names=names, camera_mode=modes[cfg.camera_mode], extraction_options=ex
+                str(db), str(images_dir), image_names=names, camera_mode=modes[cfg.camera_mode], reader_options=reader,
+                extraction_options=ex,
             ),
             lambda: prog.update(task, completed=min(n, log.count("Processed file"))),
         )
@@ -174,18 +191,23 @@ def run_sfm(images_dir: Path, names: list[str], work: Path, cfg: SfmConfig, log:
 
         # 3. mapping
         t0 = time.perf_counter()
-        task = prog.add_task("mapping", total=n, status="registered 0")
-        opts = pycolmap.IncrementalPipelineOptions()
-        opts.num_threads = int(cfg.num_threads)
+        task = prog.add_task("mapping", total=n, status="registered 0" if cfg.mapper == "incremental" else "global (GLOMAP)")
         count = {"n": 0}
 
         def on_image() -> None:
             count["n"] += 1
 
-        models = _run_polled(
-            lambda: pycolmap.incremental_mapping(str(db), str(images_dir), str(sparse), options=opts, next_image_callback=on_image),
-            lambda: prog.update(task, completed=min(n, count["n"] + 2), status=f"registered {min(n, count['n'] + 2)}"),
-        )
+        if cfg.mapper == "global":  # no per-image callback: the bar shows the phase only
+            gopts = pycolmap.GlobalPipelineOptions()
+            models = _run_polled(lambda: pycolmap.global_mapping(str(db), str(images_dir), str(sparse), options=gopts),
+                                 lambda: None)
+        else:
+            opts = pycolmap.IncrementalPipelineOptions()
+            opts.num_threads = int(cfg.num_threads)
+            models = _run_polled(
+                lambda: pycolmap.incremental_mapping(str(db), str(images_dir), str(sparse), options=opts, next_image_callback=on_image),
+                lambda: prog.update(task, completed=min(n, count["n"] + 2), status=f"registered {min(n, count['n'] + 2)}"),
+            )
         rep.seconds["mapping"] = time.perf_counter() - t0
         rep.models = len(models or {})
         if not models:
@@ -220,6 +242,8 @@ def prepare(
     images_dir = Path(images_dir)
     opts.scene_kind("object")  # bad options fail before minutes of SfM, not after
     choose_matcher([], cfg)
+    if cfg.camera_model not in CAMERA_MODELS or cfg.mapper not in MAPPERS:
+        raise ConfigError(f"--camera-model must be one of {', '.join(CAMERA_MODELS)} and --mapper one of {', '.join(MAPPERS)}")
     out = Path(out)
     check_output(out, [images_dir], force)  # before minutes of SfM
     images = check_image_folder(images_dir)
