@@ -295,3 +295,12 @@ def test_config_file_reproduces_a_run_and_takes_yaml(tmp_path):
     with pytest.raises(ConfigError, match="unknown config key 'loss.nope'"):
         resolve_config("neudonatello", "cpu", None, [], load_config_file(tmp_path / "k.json"), "k.json")
     assert isinstance(Config.from_dict(saved.to_dict()), Config)
+
+
+def test_mask_rays_draws_that_share_inside_the_masks(tiny_scene):
+    from neudon_core.train.data import RaySource
+
+    src = RaySource(Scene.load(tiny_scene), torch.device("cpu"))
+    uniform = float(src.sample(4000)["mask"].float().mean())
+    inside = float(src.sample(4000, 0.75)["mask"].float().mean())
+    assert uniform < 0.7 and inside >= 0.75 + 0.25 * uniform - 0.03

@@ -162,6 +162,7 @@ class TrainConfig:
     downscale: int = 0  # train (and evaluate) on images shrunk by this factor; 0: the smallest keeping max_side
     max_side: int = 0  # with downscale 0: longest image side in pixels (0 = full size)
     chunk: int = 1024  # rays per chunk when rendering whole images
+    mask_rays: float = 0.0  # where colour losses keep to the masks: share of rays drawn inside them (rest uniform)
 
 
 @dataclass
@@ -359,6 +360,8 @@ def validate_config(cfg: Config) -> None:
             raise ConfigError(f"train.{k} must be a positive number of steps")
     if cfg.train.preview_every < 0 or cfg.train.eval_views < 0:
         raise ConfigError("train.preview_every and train.eval_views must be >= 0 (0: none)")
+    if not 0.0 <= cfg.train.mask_rays <= 1.0:
+        raise ConfigError("train.mask_rays must be in [0, 1] (share of rays drawn inside the masks)")
     if cfg.train.downscale < 0 or cfg.train.max_side < 0:
         raise ConfigError("train.downscale and train.max_side must be >= 0 (0: automatic / full size)")
     if cfg.train.num_taps not in (4, 6):

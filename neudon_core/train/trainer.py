@@ -185,7 +185,7 @@ class Trainer:
         if cfg.schedule.coarse_to_fine and hasattr(self.fields.geometry.grid, "level_mask"):
             self.fields.geometry.grid.level_mask(S.active_levels(cfg, step))
         n_rays = cfg.train.rays_stage2 if (self.stage == 2 and cfg.train.rays_stage2 > 0) else cfg.train.rays
-        batch = self.data.sample(n_rays)
+        batch = self.data.sample(n_rays, cfg.train.mask_rays if self.rgb_in_mask else 0.0)
         st = self.render_state(step)
         out = render_rays(self.fields, batch["o"], batch["d"], batch["near"], batch["far"], batch["image_ids"], st,
                           cfg, self.data.bg_color)
