@@ -201,6 +201,7 @@ def _apply_cpu(cfg: Config) -> None:
     m.color_layers = 2
     m.appearance_dim = 8
     m.bg_levels, m.bg_log2_table, m.bg_finest, m.bg_hidden = 6, 14, 128, 32
+    m.scale_floor = 4e-3  # half the final-sample spacing near the surface (examples/cpu-profile.md)
     p = cfg.proposal
     p.samples, p.finest, p.n_final, p.log2_table = (64, 32), (64, 128), 32, 14
     s = cfg.schedule
