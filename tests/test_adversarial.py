@@ -275,3 +275,25 @@ def test_images_too_large_for_memory_are_refused_with_advice(tiny_scene, tmp_pat
     msg = one_line(run_cli(["fit", tiny_scene, "-o", tmp_path / "r", "--set", "train.iters=2"], monkeypatch, capsys))
     assert "scene.json" in msg and "train images" in msg and "--downscale" in msg
     assert "--downscale must be" in one_line(run_cli(["fit", tiny_scene, "-o", tmp_path / "r", "--downscale", "0"], monkeypatch, capsys))
+
+
+def test_eval_never_overwrites_foreign_report_files(tmp_path, monkeypatch, capsys):
+    import trimesh
+
+    a = trimesh.creation.icosphere(subdivisions=2)
+    a.export(tmp_path / "a.ply")
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "metrics.json").write_text("{\"my\": \"numbers\"}")
+    msg = one_line(run_cli(["eval", tmp_path / "a.ply", "--gt", tmp_path / "a.ply", "-o", out], monkeypatch, capsys))
+    assert "metrics.json" in msg and "--force" in msg and (out / "metrics.json").read_text() == "{\"my\": \"numbers\"}"
+    assert run_cli(["eval", tmp_path / "a.ply", "--gt", tmp_path / "a.ply", "-o", tmp_path / "r"], monkeypatch, capsys)[0] == 0
+    assert run_cli(["eval", tmp_path / "a.ply", "--gt", tmp_path / "a.ply", "-o", tmp_path / "r"], monkeypatch, capsys)[0] == 0
+
+
+def test_mesh_to_an_impossible_folder_fails_before_the_work(tmp_path, monkeypatch, capsys):
+    from neudon_core.mesh import runs as mesh_runs
+
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OSError):
+        mesh_runs.check_mesh_output(tmp_path / "file" / "m.ply")

@@ -52,6 +52,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="Output folder."),
         allow_non_manifold: bool = typer.Option(False, "--allow-non-manifold", help="Evaluate a non-manifold mesh (warning only)."),
         no_ply: bool = typer.Option(False, "--no-ply", help="Skip the error-coloured PLYs."),
+        force: bool = typer.Option(False, "--force", help="Overwrite report files in -o that neudon eval did not write."),
     ) -> None:
         from neudon_core.evaluate import report
         from neudon_core.evaluate.run_folder import Evaluation, evaluate_mesh_pair, evaluate_run, tnt_log_for_run
@@ -60,6 +61,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         if n_points is not None and n_points <= 0:
             raise InputError(f"--n-points: must be > 0, got {n_points}")
         thresholds = list(threshold or [])
+        if out is not None:
+            report.check_report_dir(out, force)  # before minutes of evaluation
         is_run = target.is_dir()
         if is_run:
             runs.check_run(target, need_checkpoint=False)

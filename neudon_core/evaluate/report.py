@@ -36,6 +36,31 @@ def write_colored_points(path: str | Path, points: np.ndarray, dist: np.ndarray,
     return write_with(path, lambda p: o3d.io.write_point_cloud(str(p), pcd, write_ascii=False))
 
 
+WRITTEN_BY = "neudon eval"
+OUTPUTS = (METRICS_JSON, PRF_PNG, PRECISION_PLY, RECALL_PLY, SPARSIFICATION_PNG)
+
+
+def check_report_dir(out_dir: str | Path, force: bool = False) -> None:
+    """Before the work: a report replaces only files an earlier neudon eval wrote there (or `force`)."""
+    import json
+
+    from ..errors import InputError
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    present = [n for n in OUTPUTS if (out / n).exists()]
+    if not present or force:
+        return
+    try:
+        ours = json.loads((out / METRICS_JSON).read_text()).get("written_by") == WRITTEN_BY
+    except (OSError, ValueError, AttributeError):
+        ours = False
+    if not ours:
+        raise InputError(f"{out}: holds {', '.join(present)} that neudon eval did not write; refusing to overwrite "
+                         "(pass --force, or choose another -o)")
+
+
 def write_report(
     metrics: GeometryMetrics,
     out_dir: str | Path,
@@ -47,7 +72,7 @@ def write_report(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
-    doc: dict[str, Any] = {"geometry": metrics.to_dict()}
+    doc: dict[str, Any] = {"written_by": WRITTEN_BY, "geometry": metrics.to_dict()}
     if sparsification is not None:
         doc["sparsification"] = sparsification.to_dict()
     if extra:

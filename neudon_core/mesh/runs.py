@@ -39,6 +39,18 @@ def check_mesh_output(out: Path, force: bool = False) -> None:
             head = b""
         if b"neudon mesh" not in head:
             raise InputError(f"{out}: exists and was not written by neudon mesh; refusing to overwrite it (pass --force)")
+    _check_writable(out.parent)
+
+
+def _check_writable(folder: Path) -> None:
+    """A read-only or impossible output folder fails now (OSError: one line, exit 3), not after the meshing."""
+    import os
+    import tempfile
+
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, probe = tempfile.mkstemp(prefix=".neudon-write-probe-", dir=folder)
+    os.close(fd)
+    os.unlink(probe)
 
 
 def world_variance(variance, scale: float):
