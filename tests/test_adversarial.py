@@ -297,3 +297,10 @@ def test_mesh_to_an_impossible_folder_fails_before_the_work(tmp_path, monkeypatc
     (tmp_path / "file").write_text("x")
     with pytest.raises(OSError):
         mesh_runs.check_mesh_output(tmp_path / "file" / "m.ply")
+
+
+def test_one_picture_in_two_formats_is_refused(tmp_path, monkeypatch, capsys):
+    data = tmp_path / "ds"
+    transforms(data, names=["a.png", "a.jpg", "b.png", "c.png"])
+    msg = one_line(run_cli(["prepare", "--from", "transforms", data, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert "a.png and a.jpg" in msg and "two formats" in msg

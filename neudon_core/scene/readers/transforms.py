@@ -185,6 +185,11 @@ def read_transforms_files(
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise InputError(f"{first_js}: image {dup} appears twice")
+    stems = [str(Path(n).with_suffix("")) for n in names]
+    if len(set(stems)) != len(stems):  # a.png and a.webp: one picture in two formats, two poses for it
+        dup = next(st for st in stems if stems.count(st) > 1)
+        both = [n for n, st in zip(names, stems) if st == dup]
+        raise InputError(f"{first_js}: {' and '.join(both)} look like one picture in two formats; keep one")
 
     frames = run_tasks(lambda it: _convert(it, out, opts), items, "writing images")
     src_info: dict[str, Any] = {"reader": reader, "path": [str(Path(f).resolve()) for f, _ in files]}
