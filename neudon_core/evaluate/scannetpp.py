@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..progress import make_progress
+from ..raycast import camera_grid_rays, raycasting_scene
 from ..scene.model import Camera
 from .metrics import GeometryMetrics, check_threshold, evaluate_points
 from .surfaces import Surface, sample_points
@@ -30,38 +31,21 @@ class ScannetppConfig:
     camera_stride: int = 1  # use every k-th camera
 
 
-def _raycaster(surf: Surface):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(surf.vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.ascontiguousarray(surf.faces, dtype=np.uint32)),
-    )
-    return scene
-
-
 def render_depth(caster, cam: Camera, max_side: int) -> tuple[np.ndarray, float]:
     """z-depth map (inf where nothing is hit) at <= max_side pixels, and its scale w.r.t. the image."""
     import open3d as o3d
 
     s = min(1.0, max_side / max(cam.width, cam.height))
-    w, h = max(1, int(round(cam.width * s))), max(1, int(round(cam.height * s)))
-    sx, sy = w / cam.width, h / cam.height
-    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    d_cam = np.stack([(u / sx - cam.cx) / cam.fx, (v / sy - cam.cy) / cam.fy, np.ones_like(u)], -1)  # z = 1
-    R, c = cam.c2w[:3, :3], cam.c2w[:3, 3]
-    d = d_cam.reshape(-1, 3) @ R.T
-    rays = np.concatenate([np.broadcast_to(c, d.shape), d], 1).astype(np.float32)
+    rays, (h, w) = camera_grid_rays(cam, s)
     t = caster.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(h, w)
-    return t, s  # direction has unit z in camera axes, so t_hit is the z-depth
+    return t, s
 
 
 def visible_mask(points: np.ndarray, surf: Surface, cameras: Sequence[Camera], cfg: ScannetppConfig = ScannetppConfig(), label: str = "") -> np.ndarray:
     """True for points that at least one camera sees (frustum + occlusion against `surf`)."""
     if not surf.is_mesh:
         raise InputError(f"{surf.name}: the ScanNet++ protocol needs a triangle mesh (occlusion test), got a point cloud")
-    caster = _raycaster(surf)
+    caster = raycasting_scene(surf.vertices, surf.faces)
     seen = np.zeros(len(points), dtype=bool)
     cams = list(cameras)[:: max(1, cfg.camera_stride)]
     with make_progress(transient=True) as prog:

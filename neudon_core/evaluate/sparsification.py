@@ -90,12 +90,9 @@ def distances_to_surface(points: np.ndarray, gt: Surface) -> np.ndarray:
     if gt.is_mesh:
         import open3d as o3d
 
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(gt.vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.ascontiguousarray(gt.faces, dtype=np.uint32)),
-        )
-        return scene.compute_distance(o3d.core.Tensor(pts)).numpy().astype(np.float64)
+        from ..raycast import raycasting_scene
+
+        return raycasting_scene(gt.vertices, gt.faces).compute_distance(o3d.core.Tensor(pts)).numpy().astype(np.float64)
     from .metrics import nearest_distances
 
     return nearest_distances(points, gt.vertices)

@@ -40,10 +40,16 @@ def inside_unit_sphere(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
     return keep_faces(vertices, faces, (c * c).sum(1) <= 1.0)
 
 
-def keep_faces(vertices: np.ndarray, faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The faces where `keep`, with their vertices re-indexed compactly."""
+def compact(n_vertices: int, faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(used vertices mask, the kept faces re-indexed onto them): per-vertex arrays follow with [used]."""
     faces = faces[keep]
-    used = np.zeros(len(vertices), dtype=bool)
+    used = np.zeros(n_vertices, dtype=bool)
     used[faces.reshape(-1)] = True
     remap = np.cumsum(used) - 1
-    return vertices[used], remap[faces].astype(faces.dtype)
+    return used, remap[faces].astype(faces.dtype)
+
+
+def keep_faces(vertices: np.ndarray, faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The faces where `keep`, with their vertices re-indexed compactly."""
+    used, faces = compact(len(vertices), faces, keep)
+    return vertices[used], faces

@@ -35,15 +35,14 @@ def write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray, colors: np.n
         return write_with(path, lambda tmp: m.export(str(tmp), file_type="glb"))
     if ext == ".stl":  # binary, no room for a comment
         return write_bytes(path, m.export(file_type="stl"))
-    text = m.export(file_type=ext[1:])
+    text = m.export(file_type=ext[1:])  # OBJ and OFF are text
     text = text.decode() if isinstance(text, bytes) else text
     if ext == ".obj":
         text = f"# {comment}\n" + text
-    elif ext == ".off":  # OFF allows comments after its first line
+    else:  # OFF allows comments after its first line
         first, _, rest = text.partition("\n")
         text = f"{first}\n# {comment}\n{rest}"
-    data = text.encode() if isinstance(text, str) else text
-    return write_bytes(path, data)
+    return write_bytes(path, text.encode())
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tuple[np.ndarray, np.ndarray]:

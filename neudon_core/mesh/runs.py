@@ -25,7 +25,8 @@ VARIANCE_NOTE = "sdf_variance: SDF variance beta_f^2 in world units squared"
 
 
 def check_mesh_output(out: Path, force: bool = False) -> None:
-    """Before any work: the output is a .ply, and an existing file is replaced only if neudon wrote it (or force)."""
+    """Before any work: a mesh suffix, a writable folder, and an existing file replaced only if neudon wrote it
+    (or force)."""
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: output path is a folder, expected a .ply file name")
     from .export import FORMATS, MARKED
@@ -115,23 +116,18 @@ def mesh_run(
 
 def _drop_hidden(world, result: Any, cameras: list) -> Any:
     """Remove the hidden components from `result` (in place) and return the kept world vertices."""
-    import numpy as np
-
+    from .components import compact
     from .visibility import hidden_faces
 
     hidden = hidden_faces(world, result.faces, cameras)
     result.stats["faces_hidden"] = int(hidden.sum())
     if not hidden.any():
         return world
-    faces = result.faces[~hidden]
-    used = np.zeros(len(world), dtype=bool)
-    used[faces.reshape(-1)] = True
-    remap = np.cumsum(used) - 1
-    result.faces = remap[faces].astype(result.faces.dtype)
+    used, result.faces = compact(len(world), result.faces, ~hidden)
     result.vertices = result.vertices[used]
     if result.colors is not None:
         result.colors = result.colors[used]
     if result.variance is not None:
         result.variance = result.variance[used]
-    result.stats["vertices"], result.stats["faces"] = int(used.sum()), int(len(faces))
+    result.stats["vertices"], result.stats["faces"] = int(used.sum()), int(len(result.faces))
     return world[used]
