@@ -45,3 +45,20 @@ def test_preset_help_names_every_preset():
 def test_help_keeps_bracketed_defaults():
     r = run_cli("mesh", "--help")
     assert "[default: RUN/mesh.ply]" in " ".join(r.stdout.split()) and "--keep-hidden" in r.stdout
+
+
+def test_cli_choices_match_the_core_and_are_listed_in_help(tmp_path):
+    from typing import get_args
+
+    from neudon_cli import helptext as H
+    from neudon_core.scene.model import BACKGROUND_MODELS, KINDS
+    from neudon_core.scene.readers import READERS
+    from neudon_core.train.config import PROFILES
+
+    assert set(get_args(H.FormatName)) == set(READERS)
+    assert get_args(H.KindName) == KINDS and get_args(H.ProfileName) == PROFILES
+    assert get_args(H.BgModelName) == BACKGROUND_MODELS
+    r = run_cli("prepare", "--help")
+    assert "<object|indoor|outdoor>" in r.stdout and "<incremental|global>" in r.stdout
+    r = run_cli("prepare", str(tmp_path), "-o", str(tmp_path / "s"), "--kind", "kitchen")
+    assert r.returncode == 2 and "kitchen" in r.stderr and "Traceback" not in r.stderr

@@ -9,6 +9,9 @@ from typing import List, Optional
 
 import typer
 
+from neudon_cli.helptext import ProfileName
+
+from neudon_core.bench.quality import DEFAULT_PRESETS
 from neudon_core.progress import console
 
 
@@ -26,10 +29,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         realism: str = typer.Option("realistic", "--realism", help="built-in scenes: realistic (noise, exposure, "
                                     "white balance, highlights) | clean"),
         data: Path = typer.Option(Path("../shared/data"), "--data", help="folder holding icl_livingroom1/"),
-        presets: str = typer.Option("baseline,n,na,neudonatello,position,position+direction,volsdf,neus,neuralangelo", "--presets"),
+        presets: str = typer.Option(",".join(DEFAULT_PRESETS), "--presets"),
         nmc: str = typer.Option("3,5,10,20", "--nmc", help="N_mc values swept on neudonatello ('' for none)"),
         iters: Optional[int] = typer.Option(None, "--iters", help="iterations per entry [default: the profile's]"),
-        profile: str = typer.Option("cpu", "--profile", help="cpu | paper"),
+        profile: ProfileName = typer.Option("cpu", "--profile"),
         res: int = typer.Option(512, "--res", help="mesh cells per axis"),
         views: Optional[int] = typer.Option(None, "--views"),
         size: Optional[int] = typer.Option(None, "--size"),

@@ -9,6 +9,8 @@ from typing import List, Optional
 
 import typer
 
+from neudon_cli.helptext import ProfileName
+
 from neudon_core.progress import console
 
 
@@ -21,7 +23,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         data: Path = typer.Option(Path("../shared/data"), "--data", help="the shared data folder"),
         captures: str = typer.Option(",".join(_names()), "--captures", help="comma-separated capture names"),
         preset: str = typer.Option("neudonatello", "--preset"),
-        profile: str = typer.Option("cpu", "--profile", help="cpu | paper"),
+        profile: ProfileName = typer.Option("cpu", "--profile"),
         iters: Optional[int] = typer.Option(None, "--iters", help="iterations per capture [default: the profile's]"),
         res: int = typer.Option(384, "--res", help="mesh cells per axis"),
         set_: List[str] = typer.Option([], "--set", help="config override for every capture (key=value)"),

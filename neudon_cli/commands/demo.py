@@ -6,6 +6,8 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+
+from neudon_cli.helptext import ProfileName
 from rich.table import Table
 
 from neudon_cli.helptext import PRESET_HELP
@@ -17,7 +19,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     def demo_cmd(
         output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="output folder (scene/, run/, report/)"),
         iters: Optional[int] = typer.Option(None, "--iters", help="training iterations [default: the profile's]"),
-        profile: Optional[str] = typer.Option(None, "--profile", help="cpu | paper [default: paper on a GPU, else cpu]"),
+        profile: Optional[ProfileName] = typer.Option(None, "--profile",
+                                              help="[default: paper on a GPU, else cpu]"),
         preset: str = typer.Option("neudonatello", "--preset", help=PRESET_HELP),
         res: int = typer.Option(512, "--res", help="mesh cells per axis over [-1, 1]^3"),
         views: Optional[int] = typer.Option(None, "--views", help="synthetic views (every 8th is held out) [default: 64]"),

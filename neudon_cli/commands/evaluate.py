@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import List, Optional
+from typing import Literal, List, Optional
 
 import typer
+
 
 from neudon_core import runs
 from neudon_core.errors import InputError
@@ -41,7 +42,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         scene_dir: Optional[Path] = typer.Option(None, "--scene-dir", help="T&T: folder with NAME.ply, NAME.json, NAME_trans.txt, NAME_COLMAP_SfM.log."),
         scene: Optional[str] = typer.Option(None, "--scene", help="T&T scene name (Barn, Caterpillar, ...)."),
         traj: Optional[Path] = typer.Option(None, "--traj", help="T&T: the reconstruction's camera .log (found in the scene / run for runs)."),
-        tnt_icp: str = typer.Option("toolbox", "--tnt-icp", help="T&T ICP criteria: toolbox (as the official toolbox runs, the published numbers) | intended (tighter, unsafe on partial reconstructions)."),
+        tnt_icp: Literal["toolbox", "intended"] = typer.Option("toolbox", "--tnt-icp", help="T&T ICP criteria: toolbox (as the official toolbox runs, the published numbers) | intended (tighter, unsafe on partial reconstructions)."),
         cameras: Optional[Path] = typer.Option(None, "--cameras", help="ScanNet++ with a mesh file: the neudon scene whose cameras cull."),
         frame: Frame = typer.Option(Frame.normalized, "--frame", help="Runs: evaluate in the scene's normalised frame or in world units."),
         uncertainty: bool = typer.Option(False, "--uncertainty", help="Add the sparsification analysis (needs sdf_variance in the mesh)."),

@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from neudon_cli.helptext import PRESET_HELP
+from neudon_cli.helptext import PRESET_HELP, ProfileName
 from neudon_core.progress import console
 
 
@@ -18,7 +18,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         scene: Path = typer.Argument(..., help="scene folder (with scene.json)"),
         out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="run folder (default: runs/<scene>-<preset>)"),
         preset: Optional[str] = typer.Option(None, "--preset", "-p", help=PRESET_HELP),
-        profile: Optional[str] = typer.Option(None, "--profile", help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
+        profile: Optional[ProfileName] = typer.Option(None, "--profile",
+                                              help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
         iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it)"),
         set_: List[str] = typer.Option([], "--set", help="config override key=value, repeatable (e.g. loss.nll=0.02)"),
         resume: bool = typer.Option(False, "--resume", help="continue the run in --out exactly where it stopped"),
@@ -29,6 +30,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                               "override it"),
         downscale: Optional[int] = typer.Option(None, "--downscale", help="train on images shrunk by this integer "
                                                 "factor (= --set train.downscale=N; the cpu profile picks one itself)"),
+        priors: Optional[str] = typer.Option(None, "--priors", help="use the scene's depth maps as a prior: 'depth' "
+                                             "(MonoSDF's scale-and-shift-invariant loss, weight 0.1); the run then "
+                                             "says 'uses depth priors' and is not an RGB-only result"),
     ) -> None:
         from neudon_core.scene.model import Scene
         from neudon_core.train import fit, resolve_config
@@ -39,6 +43,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
                 raise ConfigError(f"--downscale must be a positive integer, got {downscale}")
             set_ = [*set_, f"train.downscale={downscale}"]
+        if priors is not None:
+            from neudon_core.train.config import prior_overrides
+
+            set_ = [*prior_overrides(priors), *set_]
 
         Scene.load(scene)  # a scene that fails validation stops here, before anything is printed or written
         run_dir = out or Path("runs") / f"{scene.resolve().name}-{preset or 'neudonatello'}"
@@ -60,6 +68,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                           highlight=False)
             if "masks" in info:
                 console.print(f"masks: {info['masks']}", highlight=False)
+            if info.get("multiview"):
+                console.print(f"multi-view terms: {info['multiview']}", highlight=False)
+            if info.get("priors"):
+                console.print(f"[bold yellow]uses {' and '.join(info['priors'])} priors[/] (not an RGB-only result)",
+                              highlight=False)
 
         res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device, on_start=header)
         t = Table(title=f"neudon fit: {res.status}")

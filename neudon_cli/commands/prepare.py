@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 import typer
 from rich.table import Table
 
+from neudon_cli.helptext import BgModelName, FormatName, KindName
 from neudon_core.progress import console
 
 
@@ -28,6 +29,9 @@ def _summary(scene, rep=None) -> Table:
             t.add_row("sparse points", f"{scene.source['num_points']:,}")
     t.add_row("frames (train / test)", f"{n} ({len(scene.split_indices('train'))} / {len(scene.split_indices('test'))})")
     t.add_row("masks", "yes" if any(f.mask for f in scene.frames) else "no")
+    nd = sum(f.depth is not None for f in scene.frames)
+    if nd:
+        t.add_row("depth maps", f"{nd} (priors for fit --priors depth)")
     if scene.background is not None:
         t.add_row("background model", scene.background)
     c = scene.frames[0].camera
@@ -39,9 +43,25 @@ def _summary(scene, rep=None) -> Table:
         f"centre ({nz.center[0]:.4g}, {nz.center[1]:.4g}, {nz.center[2]:.4g}), scale {nz.scale:.4g}"
         f" (radius {1.0 / nz.scale:.4g} world units)",
     )
+    t.add_row("region of interest", _roi_origin(scene))
     if scene.gt_mesh:
         t.add_row("gt mesh", scene.gt_mesh)
     return t
+
+
+def _roi_origin(scene) -> str:
+    """Say what the box or sphere was fitted to: a room's extent is not where its cameras are."""
+    src = scene.source
+    if "region_of_interest" in src:
+        return str(src["region_of_interest"])
+    pts = "triangulated points" if "triangulated" in str(src.get("points_from", "")) else "sparse points"
+    has = bool(src.get("num_points"))
+    if scene.kind == "indoor":
+        return f"box of the {pts} and the cameras (robust percentiles per axis)" if has else "box of the cameras grown by a quarter"
+    if scene.kind == "outdoor":
+        return f"sphere around what the cameras orbit ({pts})" if has else "sphere around what the cameras orbit"
+    return (f"sphere around the {pts} the views centre on, cameras outside" if has
+            else "sphere where the optical axes meet, cameras outside")
 
 
 def _triple(text: Optional[str], what: str):
@@ -63,20 +83,24 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     def prepare_cmd(
         path: Path = typer.Argument(..., help="Image folder (SfM), or the dataset with --from."),
         output: Path = typer.Option(..., "-o", "--output", help="Scene folder to write."),
-        from_: Optional[str] = typer.Option(
-            None, "--from", help="Read an existing format instead of running SfM: colmap, transforms (instant-ngp /"
-            " nerfstudio), blender, dtu (NeuS / IDR), scannetpp, tnt."
+        from_: Optional[FormatName] = typer.Option(
+            None, "--from", help="Read an existing format instead of running SfM: colmap, "
+            "transforms (instant-ngp / nerfstudio), blender, dtu (NeuS / IDR), scannetpp, tnt."
         ),
-        kind: Optional[str] = typer.Option(None, "--kind", help="object | indoor | outdoor (default per format)."),
+        kind: Optional[KindName] = typer.Option(None, "--kind", help="Scene kind (default per format)."),
         test_every: int = typer.Option(8, "--test-every", help="Hold out every N-th frame as a test view (0 = none)."),
         images: Optional[Path] = typer.Option(None, "--images", help="Image folder when not where the format expects it."),
-        background: str = typer.Option("white", "--background", help="Composite RGBA images on white or black."),
+        background: Literal["white", "black"] = typer.Option("white", "--background",
+                                       help="Composite RGBA images on white or black."),
         max_image_size: int = typer.Option(1200, "--max-image-size", help="SfM: longest side for SIFT (pixels)."),
-        matcher: str = typer.Option("auto", "--matcher", help="SfM: exhaustive | sequential | auto."),
-        camera_mode: str = typer.Option("auto", "--camera-mode", help="SfM: auto | single | per_image intrinsics."),
+        matcher: Literal["auto", "exhaustive", "sequential"] = typer.Option("auto", "--matcher",
+                                    help="SfM feature matching."),
+        camera_mode: Literal["auto", "single", "per_image"] = typer.Option("auto", "--camera-mode",
+                                        help="SfM: one set of intrinsics for all images or one per image."),
         camera_model: str = typer.Option("SIMPLE_RADIAL", "--camera-model", help="SfM: COLMAP camera model (OPENCV for "
                                          "phones and wide lenses; the images are undistorted to PINHOLE after)."),
-        mapper: str = typer.Option("incremental", "--mapper", help="SfM: incremental | global (GLOMAP, faster on large sets)."),
+        mapper: Literal["incremental", "global"] = typer.Option("incremental", "--mapper",
+                                   help="SfM: incremental, or global (GLOMAP, faster on large sets)."),
         sfm_masks: Optional[Path] = typer.Option(None, "--sfm-masks", help="SfM: folder of <image name>.png masks; "
                                                  "features only where the mask is nonzero (people, sky, the rig)."),
         min_registered: float = typer.Option(0.5, "--min-registered", help="SfM: least share of images to register."),
@@ -88,8 +112,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                                "the sphere the SDF lives in; indoor: half the box side)."),
         force: bool = typer.Option(False, "--force", help="Replace a scene already in the output folder (a folder "
                                    "holding anything else is never written into)."),
-        bg_model: Optional[str] = typer.Option(None, "--bg-model", help="Record the background model for fit: none | "
-                                               "constant | nerf++ (default: fit decides from the scene)."),
+        bg_model: Optional[BgModelName] = typer.Option(None, "--bg-model",
+                                               help="Record the background model for fit (default: fit decides from the scene)."),
     ) -> None:
         """Make a scene folder (images/, masks/, scene.json) from photos or from an existing dataset."""
         from neudon_core.scene.readers import ReaderOptions, read_scene

@@ -24,7 +24,9 @@ from ..progress import console
 LADDER = ("baseline", "n", "na", "neudonatello")
 CONDITIONINGS = ("position", "position+direction")  # the scale ablation (neudonatello conditions on all three)
 SEED_BASELINES = ("volsdf", "neus", "neuralangelo")
-DEFAULT_PRESETS = LADDER + CONDITIONINGS + SEED_BASELINES
+TEXTURELESS = ("geo-neus", "neuralwarp")  # RGB-only systems that target textureless surfaces (issue 17)
+PRIOR_PRESETS = ("monosdf",)  # read the scenes' depth maps: shown as "uses depth priors"
+DEFAULT_PRESETS = LADDER + CONDITIONINGS + SEED_BASELINES + TEXTURELESS + PRIOR_PRESETS
 DEFAULT_NMC = (3, 5, 10, 20)
 SCENE_KINDS = ("object", "room", "icl")  # icl: ../shared/data/icl_livingroom1, scored against its point reference
 SEEDED = ("baseline", "neudonatello")  # the presets `--seeds K` repeats
@@ -152,6 +154,40 @@ def _icl_scene(cfg: QualityBenchConfig) -> Path:
     return scene_dir
 
 
+WORLD_THRESHOLDS = {"2cm": 0.02, "5cm": 0.05}  # metres (icl_livingroom1)
+
+
+def world_thresholds(scene: str, scene_dir: Path) -> dict[str, float]:
+    """Thresholds in world units, converted to the normalised units the evaluation works in (icl only)."""
+    if scene != "icl":
+        return {}
+    from ..scene.model import Scene
+
+    sc = Scene.load(scene_dir, check_files=False).normalization.scale
+    return {k: v * sc for k, v in WORLD_THRESHOLDS.items()}
+
+
+def _rescore_world(cfg: QualityBenchConfig, e: Entry, doc: dict[str, Any], scene_dir: Path, cache: Path) -> dict[str, Any]:
+    """Entries cached before the world-unit thresholds existed: evaluate their mesh again at those (the
+    mesh is on disk; seconds, not a refit)."""
+    world = world_thresholds(e.scene, scene_dir)
+    run_dir = Path(cfg.out) / "runs" / e.key
+    if not world or all(f"f1@{k}" in doc["metrics"] for k in world) or not (run_dir / runs.MESH).is_file():
+        return doc
+    from ..evaluate.run_folder import evaluate_run
+
+    ev = evaluate_run(run_dir, thresholds=list(world.values()), uncertainty=False)
+    at = {round(a.threshold, 9): a for a in ev.metrics.at}
+    for k, t in world.items():
+        a = at[round(t, 9)]
+        for m in ("precision", "recall", "f1"):
+            doc["metrics"][f"{m}@{k}"] = float(getattr(a, m))
+    doc.pop("cached", None)
+    write_json(cache, doc)
+    doc["cached"] = True
+    return doc
+
+
 def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
     """The finished entry from OUT/results when it was made with exactly these settings, else None."""
     cache = Path(cfg.out) / "results" / f"{e.key}.json"
@@ -161,7 +197,9 @@ def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
         doc = json.loads(cache.read_text())
     except json.JSONDecodeError:
         return None
-    if doc.get("signature") != _signature(cfg, entry_config(cfg, e)):
+    from .signature import same_signature
+
+    if not same_signature(doc.get("signature"), _signature(cfg, entry_config(cfg, e)), "train_config"):
         return None
     doc["cached"] = True
     return doc
@@ -177,7 +215,7 @@ def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, A
     cache = out / "results" / f"{e.key}.json"
     doc = cached_entry(cfg, e)
     if doc is not None:
-        return doc
+        return _rescore_world(cfg, e, doc, scene_dir, cache)
     run_dir = out / "runs" / e.key
     if (run_dir / runs.CONFIG).is_file():
         try:
@@ -188,9 +226,19 @@ def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, A
             shutil.rmtree(run_dir)  # a stale run of other settings: its checkpoint cannot be resumed
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "bench-signature.json", sig)
-    r = fit_mesh_eval(scene_dir, run_dir, tcfg, res=cfg.res, device=cfg.device)
+    from ..demo.config import THRESHOLDS
+    from ..train.config import used_priors
+
+    world = world_thresholds(e.scene, scene_dir)
+    r = fit_mesh_eval(scene_dir, run_dir, tcfg, res=cfg.res, device=cfg.device,
+                      thresholds=(*THRESHOLDS, *world.values()))
+    for name, t in world.items():  # the capture is in metres: F1 at 2 and 5 cm, as the indoor issue asks
+        for k in ("precision", "recall", "f1"):
+            r.metrics[f"{k}@{name}"] = r.metrics.pop(f"{k}@{t:g}", None)
     doc = {"key": e.key, "scene": e.scene, "preset": e.preset, "n_mc": tcfg.render.n_mc if tcfg.model.uncertainty else None,
            "group": e.group, "metrics": r.metrics, "timings_s": r.timings, "fit": r.fit, "signature": sig}
+    if used_priors(tcfg):
+        doc["priors"] = list(used_priors(tcfg))
     write_json(cache, doc)
     doc["cached"] = False
     return doc
@@ -277,7 +325,13 @@ def ladder_comparison(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
 COLUMNS = (("accuracy", "Acc", 4), ("completeness", "Comp", 4), ("chamfer", "Chamfer", 4), ("precision@0.01", "P@0.01", 3),
            ("recall@0.01", "R@0.01", 3), ("f1@0.01", "F1@0.01", 3), ("precision@0.005", "P@0.005", 3),
            ("recall@0.005", "R@0.005", 3), ("f1@0.005", "F1@0.005", 3), ("ause", "AUSE", 3), ("ause_random", "AUSE rnd", 3),
-           ("psnr", "PSNR", 2))
+           ("psnr", "PSNR", 2), ("f1@2cm", "F1@2cm (icl)", 3), ("f1@5cm", "F1@5cm (icl)", 3))
+
+
+def _preset_label(r: dict[str, Any]) -> str:
+    """A preset that read depth maps is never shown as if it were RGB-only."""
+    pri = r.get("priors") or []
+    return r["preset"] + (f" (uses {' and '.join(pri)} priors)" if pri else "")
 
 
 def _speed(r: dict[str, Any]) -> str:
@@ -298,7 +352,7 @@ def table_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]], list
             why = "not run" if r.get("missing") else f"failed: {r.get('error', '')[:60]}"
             row = [r["scene"], r["preset"], *["—"] * len(COLUMNS), why]
         else:
-            row = [r["scene"], r["preset"], *[fmt(m.get(k), d) for k, _, d in COLUMNS], _speed(r)]
+            row = [r["scene"], _preset_label(r), *[fmt(m.get(k), d) for k, _, d in COLUMNS], _speed(r)]
         if r.get("group") not in ("nmc", "seed"):
             main.append(row)
         if r.get("preset") == "neudonatello" and (r.get("group") == "nmc" or r.get("n_mc") in report["settings"]["nmc"]):

@@ -130,7 +130,9 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
     res_path = out / "results" / f"{c.name}.json"
     if res_path.is_file():
         old = json.loads(res_path.read_text())
-        if old.get("signature") == sig:
+        from .signature import same_signature
+
+        if same_signature(old.get("signature"), sig, "config"):
             return old
     if cfg.cached_only:
         return {"name": c.name, "not_run": True}

@@ -111,3 +111,64 @@ def _to_float(img: np.ndarray) -> np.ndarray:
     if img.dtype == np.uint16:
         return img.astype(np.float32) / 65535.0
     return img.astype(np.float32)
+
+
+# ---- depth maps (priors): float32 z-depth in world units, 0 = no value ----------------------------
+
+def read_source_depth(path: Path, unit: float) -> np.ndarray:
+    """A dataset's depth map (16-bit PNG / TIFF in `unit` world units per count, .npy or .exr as floats
+    times `unit`) -> float32 world-unit z-depth; non-finite and negative values become 0 (no value)."""
+    import cv2
+
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        try:
+            d = np.load(path, allow_pickle=False)
+        except Exception:
+            raise InputError(f"{path}: unreadable depth map (.npy of floats expected)") from None
+    else:
+        d = _imread(path, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    d = np.asarray(d)
+    if d.ndim == 3:
+        d = d[..., 0]
+    if d.ndim != 2 or not np.issubdtype(d.dtype, np.number):
+        raise InputError(f"{path}: a depth map must be one channel of numbers")
+    d = d.astype(np.float64) * float(unit)
+    d[~np.isfinite(d) | (d < 0)] = 0.0
+    return d.astype(np.float32)
+
+
+def write_depth(path: Path, depth: np.ndarray) -> Path:
+    from ..atomic import write_with
+
+    def save(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:  # a file handle: np.save would append .npy to the temp name
+            np.save(fh, np.asarray(depth, dtype=np.float32))
+
+    return write_with(path, save)
+
+
+def read_depth(path: Path) -> np.ndarray:
+    """A scene's depth map (written by `write_depth`); never unpickles."""
+    try:
+        d = np.load(Path(path), allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(f"{path}: depth file is missing") from None
+    except Exception:
+        raise InputError(f"{path}: unreadable depth map") from None
+    if d.ndim != 2:
+        raise InputError(f"{path}: depth map must be HxW, got shape {d.shape}")
+    d = d.astype(np.float32)
+    d[~np.isfinite(d) | (d < 0)] = 0.0
+    return d
+
+
+def depth_size(path: Path) -> tuple[int, int]:
+    """(width, height) of a scene depth map from its header."""
+    try:
+        d = np.load(Path(path), mmap_mode="r", allow_pickle=False)
+    except Exception:
+        raise InputError(f"{path}: unreadable depth map") from None
+    if d.ndim != 2:
+        raise InputError(f"{path}: depth map must be HxW, got shape {d.shape}")
+    return int(d.shape[1]), int(d.shape[0])

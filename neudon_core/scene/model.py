@@ -92,16 +92,20 @@ class Frame:
     camera: Camera
     mask: str | None = None  # relative path of a single-channel mask (nonzero = foreground)
     split: str = "train"  # "train" or "test" (held-out views for PSNR / previews)
+    depth: str | None = None  # relative path of a float32 .npy z-depth map in world units (0 = no value)
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"file": self.file, **self.camera.to_dict(), "split": self.split}
         if self.mask is not None:
             d["mask"] = self.mask
+        if self.depth is not None:
+            d["depth"] = self.depth
         return d
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "Frame":
-        return Frame(file=str(d["file"]), camera=Camera.from_dict(d), mask=d.get("mask"), split=d.get("split", "train"))
+        return Frame(file=str(d["file"]), camera=Camera.from_dict(d), mask=d.get("mask"), split=d.get("split", "train"),
+                     depth=d.get("depth"))
 
 
 @dataclass
@@ -147,6 +151,7 @@ class Scene:
     source: dict[str, Any] = field(default_factory=dict)  # where it came from (reader, paths, extras)
     background: str | None = None  # a background model chosen at prepare time; None: fit decides
     downscale: int = 1  # images are read at 1/downscale of their stored size (never saved: a view of the scene)
+    points: str | None = None  # relative path of the sparse points (float64 .npy, world units) prepare kept
 
     # ---- access -------------------------------------------------------------------------------
     @property
@@ -186,6 +191,54 @@ class Scene:
         c = self.frames[i].camera
         return resize_area(m.astype(np.float32), c.width, c.height) > 0.5
 
+    def depth_path(self, i: int) -> Path | None:
+        p = self.frames[i].depth
+        return None if p is None else self.root / p
+
+    def load_depth(self, i: int) -> np.ndarray | None:
+        """z-depth along the optical axis, world units, HxW float32 at the camera's size; 0 where unknown.
+
+        Downscaled by the median of each block's valid values: averaging across an occlusion edge would
+        invent depths that lie on no surface."""
+        p = self.depth_path(i)
+        if p is None:
+            return None
+        from .images import read_depth
+
+        dep = read_depth(p)
+        c = self.frames[i].camera
+        if self.downscale == 1 or dep.shape == (c.height, c.width):
+            return dep
+        f = self.downscale
+        blk = dep[: c.height * f, : c.width * f].reshape(c.height, f, c.width, f).transpose(0, 2, 1, 3).reshape(c.height, c.width, f * f)
+        blk = np.where(blk > 0, blk, np.nan)
+        with np.errstate(all="ignore"):
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = np.nanmedian(blk, axis=-1)
+        return np.nan_to_num(med, nan=0.0).astype(np.float32)
+
+    def load_points(self) -> np.ndarray | None:
+        """(N, 3) sparse SfM / triangulated points in world units, or None (Geo-NeuS's SDF supervision)."""
+        if self.points is None:
+            return None
+        p = self.root / self.points
+        try:
+            pts = np.load(p, allow_pickle=False)
+        except FileNotFoundError:
+            raise InputError(f"{p}: points file is missing") from None
+        except Exception:
+            raise InputError(f"{p}: unreadable points file") from None
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(f"{p}: points must be an (N, 3) array, got {pts.shape}")
+        return pts[np.all(np.isfinite(pts), axis=1)].astype(np.float64)
+
+    def has_depth(self, split: str = "train") -> bool:
+        idx = self.split_indices(split)
+        return bool(idx) and all(self.frames[i].depth is not None for i in idx)
+
     def downscaled(self, factor: int) -> "Scene":
         """The same scene seen at 1/factor of the image size (intrinsics scaled, pixel centres kept at +0.5).
 
@@ -201,10 +254,10 @@ class Scene:
             w, h = max(1, c.width // factor), max(1, c.height // factor)
             sx, sy = w / c.width, h / c.height
             cam = Camera(w, h, c.fx * sx, c.fy * sy, c.cx * sx, c.cy * sy, c.c2w.copy())
-            frames.append(Frame(file=f.file, camera=cam, mask=f.mask, split=f.split))
+            frames.append(Frame(file=f.file, camera=cam, mask=f.mask, split=f.split, depth=f.depth))
         return Scene(root=self.root, frames=frames, kind=self.kind, normalization=self.normalization,
                      gt_mesh=self.gt_mesh, source=self.source, background=self.background,
-                     downscale=self.downscale * factor)
+                     downscale=self.downscale * factor, points=self.points)
 
     def has_masks(self, split: str = "train") -> bool:
         idx = self.split_indices(split)
@@ -223,6 +276,7 @@ class Scene:
             "gt_mesh": self.gt_mesh,
             "source": self.source,
             **({"background": self.background} if self.background is not None else {}),
+            **({"points": self.points} if self.points is not None else {}),
             "frames": [f.to_dict() for f in self.frames],
         }
 
@@ -258,6 +312,7 @@ class Scene:
                 gt_mesh=d.get("gt_mesh"),
                 source=d.get("source", {}),
                 background=d.get("background"),
+                points=d.get("points"),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"{sj}: malformed scene ({type(e).__name__}: {e})") from None
@@ -307,7 +362,17 @@ def validate(scene: Scene, check_files: bool = True) -> None:
                     raise InputError(f"{mp}: mask file is missing")
                 if image_size(mp) != (c.width, c.height):
                     raise InputError(f"{mp}: mask size does not match its image")
+            if f.depth is not None:
+                from .images import depth_size
+
+                dp = scene.root / f.depth
+                if not dp.is_file():
+                    raise InputError(f"{dp}: depth file is missing")
+                if depth_size(dp) != (c.width, c.height):
+                    raise InputError(f"{dp}: depth map size does not match its image {c.width}x{c.height}")
     if not scene.split_indices("train"):
         raise InputError(f"{sj}: no training images (every frame is split 'test')")
+    if check_files and scene.points is not None and not (scene.root / scene.points).is_file():
+        raise InputError(f"{scene.root / scene.points}: points file is missing")
     if check_files and scene.gt_mesh is not None and not (scene.root / scene.gt_mesh).is_file():
         raise InputError(f"{scene.root / scene.gt_mesh}: gt_mesh file is missing")

@@ -244,7 +244,7 @@ def _prepare_out_dir(out: Path) -> None:
         old = None
     if old is None or old.source.get("reader") != GENERATOR:
         raise InputError(f"{out}: folder is not empty and is not a synthetic scene; choose an empty folder")
-    for sub in ("images", "masks"):
+    for sub in ("images", "masks", "depth"):
         if (out / sub).is_dir():
             shutil.rmtree(out / sub)
 
@@ -273,7 +273,7 @@ def generate_scene(
     per-image exposure and white balance and a specular highlight, drawn per image from `seed`.
     """
     from ..progress import make_progress
-    from .images import write_image
+    from .images import write_depth, write_image
 
     kind = _canonical_kind(kind)
     d = DEFAULTS[kind]
@@ -317,7 +317,9 @@ def generate_scene(
             else:
                 missed += int(np.count_nonzero(r.alpha < 1.0))  # a closed room: should stay 0
             split = "test" if i % test_every == 0 else "train"
-            frames.append(Frame(file=f"images/{name}", camera=cam, mask=mask, split=split))
+            dep = f"depth/{i:03d}.npy"  # exact z-depth, for the depth-prior presets (monosdf); RGB-only fits ignore it
+            write_depth(out / dep, renderer.depth(cam))
+            frames.append(Frame(file=f"images/{name}", camera=cam, mask=mask, split=split, depth=dep))
             bar.update(task, advance=1, status=f"{i + 1}/{n_views} views")
 
     scene = Scene(

@@ -188,6 +188,14 @@ class MeshRenderer:
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         return hit, pts, n, t
 
+    def depth(self, camera: Camera) -> np.ndarray:
+        """z-depth at the pixel centres (0 where the ray misses): the priors a depth sensor would give."""
+        H, W = camera.height, camera.width
+        yy, xx = np.meshgrid(np.arange(H) + 0.5, np.arange(W) + 0.5, indexing="ij")
+        o, d = pixel_rays(camera, np.stack([xx.ravel(), yy.ravel()], axis=1))
+        hit, _, _, t = self.cast(o, d)  # d has unit z in the camera, so t is the z-depth
+        return np.where(hit, t, 0.0).reshape(H, W).astype(np.float32)
+
     def render(self, camera: Camera) -> RenderResult:
         H, W = camera.height, camera.width
         offs = subpixel_offsets(self.spp)  # (S,2)

@@ -88,3 +88,29 @@ def undistort(img: np.ndarray, lens: Lens) -> np.ndarray:
     bm, _ = pycolmap.undistort_image(_options(), pycolmap.Bitmap.from_array(img), cam)
     out = np.asarray(bm.to_array())
     return out[..., 0] if img.ndim == 2 and out.ndim == 3 else out
+
+
+def undistort_depth(depth: np.ndarray, lens: Lens) -> np.ndarray:
+    """A depth map through the same undistortion as its image, nearest-neighbour (interpolating depth
+    across an occlusion edge invents surfaces); pixels mapping outside the source get 0 (no value)."""
+    if not lens.distorted:
+        return depth
+    import cv2
+
+    w, h, fx, fy, cx, cy = undistorted_pinhole(lens)
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    x, y = (u - cx) / fx, (v - cy) / fy
+    r2 = x * x + y * y
+    if lens.model == "OPENCV_FISHEYE":
+        r = np.sqrt(r2)
+        th = np.arctan(r)
+        thd = th * (1 + lens.k1 * th**2 + lens.k2 * th**4 + lens.k3 * th**6 + lens.k4 * th**8)
+        s = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
+        xd, yd = x * s, y * s
+    else:  # OPENCV / FULL_OPENCV (k3 radial, k4 in the rational denominator, as COLMAP has it)
+        radial = (1 + lens.k1 * r2 + lens.k2 * r2**2 + lens.k3 * r2**3) / (1 + lens.k4 * r2)
+        xd = x * radial + 2 * lens.p1 * x * y + lens.p2 * (r2 + 2 * x * x)
+        yd = y * radial + lens.p1 * (r2 + 2 * y * y) + 2 * lens.p2 * x * y
+    mx = (lens.fx * xd + lens.cx - 0.5).astype(np.float32)
+    my = (lens.fy * yd + lens.cy - 0.5).astype(np.float32)
+    return cv2.remap(np.asarray(depth, np.float32), mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)

@@ -19,7 +19,10 @@ PROFILES = ("paper", "cpu")
 BACKGROUNDS = ("auto", "none", "constant", "nerf++")
 # keys older runs' config.json may hold; they no longer do anything (read, then dropped)
 RETIRED_KEYS = ("schedule.s_end", "schedule.s_anneal_frac")
-PRESETS = ("neudonatello", "ambiguity", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus", "neuralangelo")
+PRESETS = ("neudonatello", "ambiguity", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus",
+           "neuralangelo", "monosdf", "geo-neus", "neuralwarp")
+PRIORS = ("depth", "normal")  # what `fit --priors` can read from a scene (loss.depth / loss.normal)
+PRIOR_WEIGHTS = {"depth": 0.1, "normal": 0.05}  # MonoSDF's lambda_2 and lambda_3
 
 
 @dataclass
@@ -106,6 +109,19 @@ class LossConfig:
     smooth_points: int = 4096
     lipschitz: float = 1e-5
     curvature: float = 0.0  # Neuralangelo
+    depth: float = 0.0  # depth prior weight (fit --priors depth; MonoSDF 0.1): the scene's depth maps
+    depth_align: str = "image"  # image: scale-and-shift-invariant per image (MonoSDF) | none: metric depth
+    normal: float = 0.0  # normal prior weight (fit --priors normal; MonoSDF 0.05): the scene's normal maps
+    points: float = 0.0  # Geo-NeuS: mean |f| at the scene's sparse SfM points (train.multiview)
+    points_batch: int = 1024
+    ncc: float = 0.0  # Geo-NeuS: 1 - NCC of plane-warped patches at the zero crossing, best source views
+    warp: float = 0.0  # NeuralWarp: the same on the heaviest samples of each ray, weighted, occlusion-masked
+    warp_samples: int = 4
+    mv_patch: int = 11  # patch side in pixels (both papers: 11)
+    mv_views: int = 4  # source views per reference view (nearest, optical axes within 60 degrees)
+    mv_best: int = 2  # Geo-NeuS: mean over the best this many source views
+    mv_rays: int = 128  # rays of each batch that carry the photo-consistency terms
+    mv_start: float = 0.2  # fraction of the run before they start (warping through a blob says nothing)
     mask: float = 0.1  # silhouette loss weight where masks are present
     rgb_region: str = "auto"  # all | mask (colour losses inside the masks only, NeuS) | auto: mask unless the
     # masked-out pixels show one colour (then that colour is a target too, as on the demo's white backdrop)
@@ -163,6 +179,8 @@ class TrainConfig:
     max_side: int = 0  # with downscale 0: longest image side in pixels (0 = full size)
     chunk: int = 1024  # rays per chunk when rendering whole images
     mask_rays: float = 0.0  # where colour losses keep to the masks: share of rays drawn inside them (rest uniform)
+    batch_images: int = 0  # rays of a batch from this many images (0: uniform over all pixels); a per-image
+    # scale-and-shift depth fit needs many rays of one image (MonoSDF draws each batch from one image)
 
 
 @dataclass
@@ -235,6 +253,27 @@ def _apply_preset(cfg: Config, preset: str) -> None:
         m.scale_conditioning = "position"
     elif preset == "na":
         m.scale_conditioning = "position"
+    elif preset == "monosdf":  # MonoSDF-Grid in our framework: VolSDF density, hash grid, depth (+ normal) priors
+        m.uncertainty = False
+        l.adaptive = False
+        m.scale_conditioning = "global"
+        s.s_learned = True
+        t.stage_switch = 1.0
+        r.density_stage1 = "volsdf"
+        t.grad_stage1 = "analytic"
+        l.bias = 0.0
+        l.lipschitz = 0.0
+        l.eikonal = 0.1  # MonoSDF's lambda_1
+        l.depth = PRIOR_WEIGHTS["depth"]
+        l.depth_align = "image"
+        t.batch_images = 8
+    elif preset in ("geo-neus", "neuralwarp"):  # built on NeuS / VolSDF, RGB only, plus their multi-view terms
+        _apply_preset(cfg, "neus" if preset == "geo-neus" else "volsdf")
+        if preset == "geo-neus":
+            l.points, l.ncc = 1.0, 0.5  # SDF on the SfM points (sdfstudio's multiplier 1.0) and NCC (our weight)
+        else:
+            l.warp = 0.1  # our weight; NeuralWarp fine-tunes a trained VolSDF, here the term starts at mv_start
+        return
     elif preset in ("volsdf", "neus", "neuralangelo"):
         m.uncertainty = False
         l.adaptive = False
@@ -259,6 +298,23 @@ def _apply_preset(cfg: Config, preset: str) -> None:
             l.curvature = 5e-4
     else:
         raise ConfigError(f"unknown preset {preset!r} (expected one of {', '.join(PRESETS)})")
+
+
+def prior_overrides(text: str) -> list[str]:
+    """`fit --priors depth[,normal]` -> the --set items that switch those losses on (MonoSDF's weights)."""
+    names = [t.strip() for t in str(text).split(",") if t.strip()]
+    bad = [n for n in names if n not in PRIORS]
+    if not names or bad:
+        raise ConfigError(f"--priors {text!r}: expected a comma-separated list of {', '.join(PRIORS)}")
+    out = [f"loss.{n}={PRIOR_WEIGHTS[n]}" for n in names]
+    if "depth" in names:
+        out.append("train.batch_images=8")  # the per-image scale-and-shift fit needs rays of few images
+    return out
+
+
+def used_priors(cfg: "Config") -> tuple[str, ...]:
+    """The priors a run uses (said in its header, run.json and every bench table)."""
+    return tuple(n for n in PRIORS if getattr(cfg.loss, n) > 0)
 
 
 def default_profile() -> str:
@@ -347,6 +403,10 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.rgb_region must be auto, all or mask")
     if cfg.loss.mask_kind not in ("sdf", "opacity"):
         raise ConfigError("loss.mask_kind must be sdf or opacity")
+    if cfg.loss.depth_align not in ("image", "none"):
+        raise ConfigError("loss.depth_align must be image (scale-and-shift per image) or none (metric depth)")
+    if cfg.loss.depth < 0 or cfg.loss.normal < 0 or cfg.train.batch_images < 0:
+        raise ConfigError("loss.depth, loss.normal and train.batch_images must not be negative")
     for k in ("grad_stage1", "grad_stage2"):
         if getattr(cfg.train, k) not in ("numerical", "analytic"):
             raise ConfigError(f"train.{k} must be numerical or analytic")

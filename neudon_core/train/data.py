@@ -14,17 +14,18 @@ PIXEL_BYTES = 10  # host bytes per training pixel at the peak: RGB and mask kept
 class RaySource:
     """All training pixels (uint8 RGB, optional mask) of a scene, with per-image cameras on `device`."""
 
-    def __init__(self, scene, device: torch.device, split: str = "train"):
+    def __init__(self, scene, device: torch.device, split: str = "train", depth: bool = False):
         self.scene = scene
         self.device = device
         self.indices = scene.split_indices(split)
         intr, c2w = camera_arrays(scene, self.indices)
         self.intr = torch.tensor(intr, dtype=torch.float32, device=device)
         self.c2w = torch.tensor(c2w, dtype=torch.float32, device=device)
-        rgbs, masks, sizes = [], [], []
+        rgbs, masks, depths, sizes = [], [], [], []
         have_masks = all(scene.frames[i].mask is not None for i in self.indices)
         px = sum(scene.frames[i].camera.width * scene.frames[i].camera.height for i in self.indices)
-        check_memory(px * PIXEL_BYTES, f"{scene.path}: {len(self.indices)} {split} images ({px / 1e6:.0f} Mpx)",
+        check_memory(px * (PIXEL_BYTES + (8 if depth else 0)),
+                     f"{scene.path}: {len(self.indices)} {split} images ({px / 1e6:.0f} Mpx)",
                      "train on smaller images: fit --downscale N (or --set train.max_side=...)")
         for i in self.indices:
             img = scene.load_image(i)
@@ -32,8 +33,11 @@ class RaySource:
             sizes.append((img.shape[1], img.shape[0]))
             if have_masks:
                 masks.append(scene.load_mask(i).reshape(-1))
+            if depth:  # z-depth in normalised units (0: no value)
+                depths.append((scene.load_depth(i) * scene.normalization.scale).reshape(-1).astype(np.float32))
         self.rgb = torch.from_numpy(np.concatenate(rgbs)).to(device)
         self.mask = torch.from_numpy(np.concatenate(masks)).to(device) if have_masks else None
+        self.depth = torch.from_numpy(np.concatenate(depths)).to(device) if depth else None
         self.wh = torch.tensor(sizes, dtype=torch.long, device=device)
         counts = self.wh[:, 0] * self.wh[:, 1]
         self.offsets = torch.cat([torch.zeros(1, dtype=torch.long, device=device), torch.cumsum(counts, 0)])
@@ -57,11 +61,21 @@ class RaySource:
         share = float(((sub - med).abs().max(-1).values <= PLAIN_TOL).float().mean())
         return med, share >= PLAIN_SHARE
 
-    def sample(self, n: int, inside_share: float = 0.0) -> dict:
+    def sample(self, n: int, inside_share: float = 0.0, images: int = 0) -> dict:
         """n random training rays (CPU RNG, so runs are identical across devices' RNG differences).
 
         `inside_share` of them come from pixels inside the masks: where only those carry colour losses (DTU),
-        uniform rays spend a third of the batch on the mask term alone."""
+        uniform rays spend a third of the batch on the mask term alone. `images` > 0: the rays come from that
+        many random images, an equal share each (a per-image depth alignment needs many rays per image)."""
+        if images > 0:
+            k = min(images, len(self.indices))
+            pick = torch.randperm(len(self.indices))[:k]
+            per = torch.full((k,), n // k, dtype=torch.long)
+            per[: n - int(per.sum())] += 1
+            img = torch.repeat_interleave(pick, per)
+            counts = (self.offsets[1:] - self.offsets[:-1]).cpu()
+            idx = self.offsets.cpu()[img] + (torch.rand(n) * counts[img]).long().clamp_max(counts[img] - 1)
+            return self.rays_for(idx.to(self.device))
         n_in = int(round(n * inside_share)) if self.mask is not None else 0
         idx = torch.randint(self.n_pixels, (n - n_in,))
         if n_in > 0:
@@ -79,9 +93,13 @@ class RaySource:
         py = torch.div(local, w, rounding_mode="floor").to(torch.float32) + 0.5
         o, d = pixel_rays(self.intr[img], self.c2w[img], px, py)
         near, far = ray_bounds(self.scene.kind, o, d)
-        out = {"o": o, "d": d, "near": near, "far": far, "image_ids": img, "rgb": self.rgb[idx].float() / 255.0}
+        out = {"o": o, "d": d, "near": near, "far": far, "image_ids": img, "rgb": self.rgb[idx].float() / 255.0,
+               "px": px, "py": py}
         if self.mask is not None:
             out["mask"] = self.mask[idx]
+        if self.depth is not None:  # z-depth, and the ray's cosine to the optical axis (distance -> z)
+            out["depth"] = self.depth[idx]
+            out["depth_cos"] = (d * self.c2w[img, :3, 2]).sum(-1)
         return out
 
 

@@ -81,3 +81,41 @@ def curvature(laplacian: torch.Tensor) -> torch.Tensor:
 def psnr(pred: torch.Tensor, gt: torch.Tensor) -> float:
     mse = float(((pred - gt) ** 2).mean())
     return float("inf") if mse <= 0 else -10.0 * torch.log10(torch.tensor(mse)).item()
+
+
+def scale_shift(pred: torch.Tensor, gt: torch.Tensor, group: torch.Tensor | None = None,
+                n_groups: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per group (image), the least-squares (a, b) with a * pred + b ~ gt (MonoSDF's closed form; a
+    monocular depth map is known up to an affine map per image). Groups too small to fit keep (1, 0)."""
+    g = torch.zeros_like(pred, dtype=torch.long) if group is None else group
+    k = n_groups if group is not None else 1
+
+    def s(v: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(k, dtype=pred.dtype, device=pred.device).index_add(0, g, v)
+
+    n, sp, sg = s(torch.ones_like(pred)), s(pred), s(gt)
+    spp, spg = s(pred * pred), s(pred * gt)
+    det = spp * n - sp * sp
+    ok = (n >= 3) & (det.abs() > 1e-12 * (spp * n).clamp_min(1e-30))
+    safe = torch.where(ok, det, torch.ones_like(det))
+    a = torch.where(ok, (n * spg - sp * sg) / safe, torch.ones_like(det))
+    b = torch.where(ok, (spp * sg - sp * spg) / safe, torch.zeros_like(det))
+    return a[g], b[g]
+
+
+def depth_prior(pred: torch.Tensor, gt: torch.Tensor, group: torch.Tensor | None = None, n_groups: int = 1,
+                align: str = "image") -> torch.Tensor:
+    """MonoSDF's scale-and-shift-invariant depth loss: mean (a pred + b - gt)^2 / 2 over rays with a depth,
+    (a, b) solved per image in closed form (gradient flows through them, as in MonoSDF); align="none"
+    compares metric depth directly (a sensor's, in the scene's normalised units)."""
+    if align == "none":
+        return 0.5 * ((pred - gt) ** 2).mean()
+    a, b = scale_shift(pred, gt, group, n_groups)
+    return 0.5 * ((a * pred + b - gt) ** 2).mean()
+
+
+def normal_prior(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """MonoSDF's normal loss: L1 plus angular (1 - cos) between the rendered and the prior unit normals."""
+    p = torch.nn.functional.normalize(pred, dim=-1)
+    q = torch.nn.functional.normalize(gt, dim=-1)
+    return (p - q).abs().sum(-1).mean() + (1.0 - (p * q).sum(-1)).mean()

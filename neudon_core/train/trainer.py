@@ -46,6 +46,21 @@ class FitResult:
     warnings: list[str] = field(default_factory=list)
 
 
+def check_priors(cfg: Config, scene: Scene) -> tuple[str, ...]:
+    """The priors a config asks for, refused in one line when the scene lacks them."""
+    from ..errors import ConfigError
+
+    used: list[str] = []
+    if cfg.loss.depth > 0:
+        if not scene.has_depth("train"):
+            raise ConfigError(f"{scene.path}: depth priors (fit --priors depth, preset monosdf) need a depth map per "
+                              "training image; this scene has none (prepare keeps transforms.json depth_file_path)")
+        used.append("depth")
+    if cfg.loss.normal > 0:
+        raise ConfigError(f"{scene.path}: normal priors need normal maps; no reader keeps them yet (depth priors do work)")
+    return tuple(used)
+
+
 class Trainer:
     """Holds the fields, optimiser and data of one run; `step()` does one iteration."""
 
@@ -55,7 +70,13 @@ class Trainer:
         self.scene, self.cfg, self.device = scene, cfg, device
         self.background_reason = resolve_background(cfg, scene)
         torch.manual_seed(cfg.train.seed)
-        self.data = RaySource(scene, device)
+        self.priors = check_priors(cfg, scene)
+        self.data = RaySource(scene, device, depth="depth" in self.priors)
+        self.multiview = None
+        if cfg.loss.points > 0 or cfg.loss.ncc > 0 or cfg.loss.warp > 0:
+            from .multiview import MultiViewTerms
+
+            self.multiview = MultiViewTerms(cfg, scene, self.data, device)
         centers = scene.normalization.to_normalized(scene.camera_centers())
         self.fields = FieldSet(cfg, len(self.data.indices), scene.kind, centers).to(device)
         f = self.fields
@@ -149,6 +170,15 @@ class Trainer:
             parts["interlevel"] = (cfg.proposal.interlevel_weight, out["interlevel"])
         if lc.curvature > 0 and out["laplacian"] is not None:
             parts["curvature"] = (S.curvature_weight(cfg, step), L.curvature(out["laplacian"]))
+        if lc.depth > 0 and "depth" in batch:
+            ok = batch["depth"] > 0
+            if ok.sum() >= 3:
+                ids = batch["image_ids"][ok]
+                z = out["depth"][ok] * batch["depth_cos"][ok]  # rendered distance along the ray -> z-depth
+                parts["depth"] = (lc.depth, L.depth_prior(z, batch["depth"][ok], ids, len(self.data.indices),
+                                                          lc.depth_align))
+        if self.multiview is not None:
+            parts.update(self.multiview.parts(self.fields, batch, out, step))
         if lc.mask > 0 and "mask" in batch:
             if lc.mask_kind == "sdf":
                 f_rays = out["f"].reshape(out["weights"].shape)
@@ -185,7 +215,7 @@ class Trainer:
         if cfg.schedule.coarse_to_fine and hasattr(self.fields.geometry.grid, "level_mask"):
             self.fields.geometry.grid.level_mask(S.active_levels(cfg, step))
         n_rays = cfg.train.rays_stage2 if (self.stage == 2 and cfg.train.rays_stage2 > 0) else cfg.train.rays
-        batch = self.data.sample(n_rays, cfg.train.mask_rays if self.rgb_in_mask else 0.0)
+        batch = self.data.sample(n_rays, cfg.train.mask_rays if self.rgb_in_mask else 0.0, cfg.train.batch_images)
         st = self.render_state(step)
         out = render_rays(self.fields, batch["o"], batch["d"], batch["near"], batch["far"], batch["image_ids"], st,
                           cfg, self.data.bg_color)
@@ -385,6 +415,10 @@ def _check_no_other_run(run_dir: Path) -> None:
 def _write_info(run_dir: Path, scene: Scene, cfg: Config, step: int, status: str, **extra) -> None:
     info = {"scene": str(Path(scene.root).resolve()), "scene_sha256": scene_hash(scene), "preset": cfg.preset,
             "profile": cfg.profile, "step": step, "iters": cfg.train.iters, "status": status, **extra}
+    from .config import used_priors
+
+    if used_priors(cfg):
+        info["priors"] = list(used_priors(cfg))  # not an RGB-only result: bench tables say so
     write_json(run_dir / runs.RUN_INFO, info)
 
 
@@ -466,7 +500,11 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         c0, c1 = scene.frames[0].camera, trainer.scene.frames[0].camera
         images = f"{c0.width}x{c0.height}" + (f" -> {c1.width}x{c1.height} (downscale {trainer.scene.downscale})"
                                              if trainer.scene.downscale > 1 else "")
-        info = {"background": trainer.background_reason, "images": images}
+        info = {"background": trainer.background_reason, "images": images, "priors": list(trainer.priors)}
+        if trainer.multiview is not None:
+            terms = [n for n, w in (("sparse-point SDF", cfg.loss.points), ("NCC at the zero crossing", cfg.loss.ncc),
+                                    ("patch warping", cfg.loss.warp)) if w > 0]
+            info["multiview"] = ", ".join(terms) + (f"; {trainer.multiview.points_note}" if trainer.multiview.points_note else "")
         if trainer.data.mask is not None:
             info["masks"] = ("colour loss inside the masks only (the masked-out pixels are not one colour)"
                              if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")

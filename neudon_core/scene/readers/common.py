@@ -22,6 +22,8 @@ from ..normalize import NormalizeConfig, compute_normalization
 
 IMAGES_DIR = "images"
 MASKS_DIR = "masks"
+DEPTH_DIR = "depth"
+POINTS_FILE = "points.npy"
 MIN_IMAGES = 3
 
 
@@ -165,6 +167,10 @@ def scene_mask_name(name: str, where: Path | str = "dataset") -> str:
     return (Path(MASKS_DIR) / Path(confined_name(name, where, "mask")).with_suffix(".png")).as_posix()
 
 
+def scene_depth_name(name: str, where: Path | str = "dataset") -> str:
+    return (Path(DEPTH_DIR) / Path(confined_name(name, where, "depth")).with_suffix(".npy")).as_posix()
+
+
 def user_normalization(opts: ReaderOptions, given: Normalization | None, kind: str, frames: list[Frame],
                        points: np.ndarray | None) -> Normalization:
     """--center / --radius, each falling back to the estimate (or the source's own) when not given."""
@@ -214,10 +220,20 @@ def finish_scene(
             points = triangulate_posed(Path(out), frames)  # a room's extent is not in its cameras
             src["points_from"] = "triangulated from the known poses (scene.triangulate)"
         normalization = compute_normalization(kind, [f.camera for f in frames], points, opts.normalize)
+    points_rel = None
     if points is not None:
         src.setdefault("num_points", int(len(points)))
+        if len(points):  # kept for the sparse-point SDF loss (Geo-NeuS)
+            from ...atomic import write_with
+
+            def save(tmp: Path) -> None:
+                with open(tmp, "wb") as fh:
+                    np.save(fh, np.asarray(points, dtype=np.float64).reshape(-1, 3))
+
+            points_rel = POINTS_FILE
+            write_with(Path(out) / points_rel, save)
     scene = Scene(root=Path(out), frames=frames, kind=kind, normalization=normalization, gt_mesh=gt_mesh, source=src,
-                  background=opts.bg_model)
+                  background=opts.bg_model, points=points_rel)
     scene.save()
     return scene
 

@@ -19,7 +19,7 @@ from ...atomic import write_json
 from ...errors import InputError
 from ..conventions import opencv_to_opengl, opengl_to_opencv
 from ..model import Camera, Frame, Scene
-from ..undistort import Lens, undistort, undistorted_pinhole
+from ..undistort import Lens, undistort, undistort_depth, undistorted_pinhole
 from .common import (
     ReaderOptions,
     check_images,
@@ -30,6 +30,7 @@ from .common import (
     orthonormal_c2w,
     require_count,
     run_tasks,
+    scene_depth_name,
     scene_image_name,
     scene_mask_name,
     write_mask,
@@ -48,6 +49,8 @@ class _Item:
     c2w: np.ndarray
     split: str
     name: str  # name inside images/ (relative to the source image root)
+    depth_src: Path | None = None  # a depth map the source has (nerfstudio `depth_file_path`): kept for priors
+    depth_unit: float = 1e-3  # world units per stored count (nerfstudio `depth_unit_scale_factor`, default mm)
 
 
 def _load_json(path: Path) -> dict[str, Any]:
@@ -125,6 +128,10 @@ def _collect(
             m = _resolve(mask_root, confined_name(str(fr["mask_path"]), f"{js}: frame {i}", "mask"))
             if not m.is_file():
                 raise InputError(f"{m}: mask referenced by {js.name} (frame {i}) does not exist")
+        if fr.get("depth_file_path"):
+            dp = (js.parent / confined_name(str(fr["depth_file_path"]), f"{js}: frame {i}", "depth map"))
+            if not dp.is_file():
+                raise InputError(f"{dp}: depth map referenced by {js.name} (frame {i}) does not exist")
         split_i = fr.get("split", split) if fr.get("split") in ("train", "test") else split
         out.append((first + i, src, m, fr, split_i, js))
     return out
@@ -155,7 +162,7 @@ def read_transforms_files(
         if test_key and isinstance(d.get(test_key), list):
             tf = [{**fr, "is_bad": False} for fr in d[test_key]]
             rows += _collect(js, {"frames": tf}, "test", root, mask_root or root, skip_bad, len(rows))
-        intr.setdefault(js, {k: d[k] for k in _INTR if k in d})
+        intr.setdefault(js, {k: d[k] for k in (*_INTR, "depth_unit_scale_factor") if k in d})
         if points is None and d.get("ply_file_path"):
             points = _read_points(js.parent / d["ply_file_path"])
     first_js = files[0][0]
@@ -180,7 +187,9 @@ def read_transforms_files(
             name = src.relative_to(root).as_posix()
         except ValueError:
             name = src.name
-        items.append(_Item(idx, src, msrc, lens, c2w, split, name))
+        dsrc = (js.parent / confined_name(str(fr["depth_file_path"]), js, "depth map")) if fr.get("depth_file_path") else None
+        unit = _depth_unit(js, {**intr[js], **fr})
+        items.append(_Item(idx, src, msrc, lens, c2w, split, name, dsrc, unit))
     names = [it.name for it in items]
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
@@ -195,6 +204,8 @@ def read_transforms_files(
     src_info: dict[str, Any] = {"reader": reader, "path": [str(Path(f).resolve()) for f, _ in files]}
     if any(it.lens.distorted for it in items):
         src_info["undistorted"] = True
+    if any(f.depth is not None for f in frames):
+        src_info["depth"] = "z-depth per frame from the source's depth_file_path (world units; fit --priors depth)"
     if any(f.mask is not None for f in frames):
         src_info["mask_meaning"] = "foreground" if reader != "scannetpp" else "valid pixels"
     src_info.update(extra_source or {})
@@ -245,8 +256,40 @@ def _convert(it: _Item, out: Path, opts: ReaderOptions) -> Frame:
         m = undistort(m.astype(np.uint8) * 255, it.lens) > 127
         mask_rel = scene_mask_name(it.name)
         write_mask(out / mask_rel, m)
+    depth_rel = _convert_depth(it, out) if it.depth_src is not None else None
     cam = Camera(width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy, c2w=it.c2w)
-    return Frame(file=rel, camera=cam, mask=mask_rel, split=it.split)
+    return Frame(file=rel, camera=cam, mask=mask_rel, split=it.split, depth=depth_rel)
+
+
+def _depth_unit(js: Path, v: dict[str, Any]) -> float:
+    try:
+        unit = float(v.get("depth_unit_scale_factor", 1e-3))
+    except (TypeError, ValueError):
+        unit = float("nan")
+    if not (np.isfinite(unit) and unit > 0):
+        raise InputError(f"{js}: depth_unit_scale_factor must be a positive number")
+    return unit
+
+
+def _convert_depth(it: _Item, out: Path) -> str:
+    """The source's depth map as world-unit float32 z-depth at the (undistorted) image size.
+
+    Phone captures (Polycam, Record3D) store LiDAR depth smaller than the photo: it is brought to the
+    image size by nearest neighbour, as the undistortion is."""
+    import cv2
+
+    from ..images import read_source_depth, write_depth
+
+    dep = read_source_depth(it.depth_src, it.depth_unit)
+    if dep.shape != (it.lens.height, it.lens.width):
+        if abs(dep.shape[1] / dep.shape[0] / (it.lens.width / it.lens.height) - 1.0) > 0.02:
+            raise InputError(f"{it.depth_src}: depth map is {dep.shape[1]}x{dep.shape[0]}, its image "
+                             f"{it.lens.width}x{it.lens.height} (another aspect ratio)")
+        dep = cv2.resize(dep, (it.lens.width, it.lens.height), interpolation=cv2.INTER_NEAREST)
+    dep = undistort_depth(dep, it.lens)
+    rel = scene_depth_name(it.name)
+    write_depth(out / rel, dep)
+    return rel
 
 
 def _read_points(path: Path) -> np.ndarray | None:

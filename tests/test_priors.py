@@ -1,0 +1,187 @@
+"""Depth priors (issue 17, MonoSDF row): the losses, the readers keeping depth maps, the fit plumbing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from neudon_core.errors import ConfigError
+from neudon_core.train import losses as L
+from neudon_core.train.config import prior_overrides, resolve_config, used_priors
+
+
+def test_scale_shift_invariant_loss_is_zero_for_an_affine_copy_per_image():
+    g = torch.Generator().manual_seed(0)
+    truth = torch.rand(300, generator=g) * 3 + 0.5
+    ids = torch.arange(300) % 3
+    a, b = torch.tensor([2.0, 0.5, 7.0]), torch.tensor([0.3, -1.0, 4.0])
+    depth = a[ids] * truth + b[ids]  # another affine map in each image
+    assert float(L.depth_prior(truth, depth, ids, 3)) < 1e-8
+    assert float(L.depth_prior(truth, depth, ids, 3, align="none")) > 1.0  # metric comparison sees the difference
+    noisy = depth + 0.1 * torch.randn(300, generator=g)
+    assert float(L.depth_prior(truth, noisy, ids, 3)) > 1e-3  # the loss is not zero for anything
+
+
+def test_scale_shift_fit_recovers_the_map_and_keeps_identity_for_tiny_groups():
+    x = torch.linspace(0, 1, 50)
+    ids = torch.zeros(50, dtype=torch.long)
+    ids[-1] = 1  # a group with one ray cannot be fitted
+    a, b = L.scale_shift(x, 3 * x - 2, ids, 2)
+    assert torch.allclose(a[:-1], torch.full((49,), 3.0), atol=1e-4) and torch.allclose(b[:-1], torch.full((49,), -2.0), atol=1e-4)
+    assert float(a[-1]) == 1.0 and float(b[-1]) == 0.0
+
+
+def test_depth_prior_gradient_moves_prediction_towards_shape_of_truth():
+    truth = torch.linspace(1, 2, 64)
+    pred = (truth + 0.2 * torch.sin(truth * 20)).requires_grad_(True)
+    L.depth_prior(pred, 5 * truth + 1).backward()
+    with torch.no_grad():
+        step = pred - 0.5 * pred.grad / pred.grad.abs().max()
+    assert float(L.depth_prior(step, 5 * truth + 1)) < float(L.depth_prior(pred.detach(), 5 * truth + 1))
+
+
+def test_normal_prior_is_zero_for_equal_directions_and_positive_otherwise():
+    n = torch.nn.functional.normalize(torch.randn(10, 3), dim=-1)
+    assert float(L.normal_prior(2 * n, n)) < 1e-6
+    assert float(L.normal_prior(-n, n)) > 3.0
+
+
+def test_priors_option_and_preset():
+    assert prior_overrides("depth") == ["loss.depth=0.1", "train.batch_images=8"]
+    with pytest.raises(ConfigError):
+        prior_overrides("lidar")
+    cfg = resolve_config("neudonatello", "cpu", overrides=prior_overrides("depth"))
+    assert used_priors(cfg) == ("depth",)
+    assert used_priors(resolve_config("neudonatello", "cpu")) == ()
+    m = resolve_config("monosdf", "cpu")
+    assert used_priors(m) == ("depth",) and m.loss.eikonal == 0.1 and not m.model.uncertainty
+
+
+def _scene_with_depth(tmp_path, distorted: bool = False, depth_size=None):
+    import cv2
+
+    src = tmp_path / "src"
+    (src / "images").mkdir(parents=True)
+    (src / "depth").mkdir()
+    frames = []
+    for i in range(4):
+        img = np.full((24, 32, 3), 40 * i, np.uint8)
+        cv2.imwrite(str(src / "images" / f"{i}.png"), img)
+        w, h = depth_size or (32, 24)
+        dep = np.full((h, w), 1000 + 100 * i, np.uint16)
+        dep[0, 0] = 0  # no value
+        cv2.imwrite(str(src / "depth" / f"{i}.png"), dep)
+        c2w = np.eye(4)
+        c2w[0, 3] = 0.1 * i
+        frames.append({"file_path": f"images/{i}.png", "depth_file_path": f"depth/{i}.png", "transform_matrix": c2w.tolist()})
+    js = {"fl_x": 30.0, "fl_y": 30.0, "cx": 16.0, "cy": 12.0, "w": 32, "h": 24, "depth_unit_scale_factor": 0.001,
+          "frames": frames}
+    if distorted:
+        js["k1"] = 0.05
+    (src / "transforms.json").write_text(json.dumps(js))
+    return src
+
+
+def test_transforms_reader_keeps_depth_in_world_units(tmp_path):
+    from neudon_core.scene.model import Scene
+    from neudon_core.scene.readers import ReaderOptions, read_scene
+
+    src = _scene_with_depth(tmp_path)
+    sc = read_scene("transforms", src / "transforms.json", tmp_path / "scene", ReaderOptions(kind="object"))
+    sc = Scene.load(sc.root)
+    assert sc.has_depth("train") and sc.has_depth("test")
+    d = sc.load_depth(2)
+    assert d.shape == (24, 32) and d[0, 0] == 0 and np.allclose(d[5, 5], 1.2)
+    half = sc.downscaled(2).load_depth(2)
+    assert half.shape == (12, 16) and np.allclose(half[3, 3], 1.2) and half[0, 0] > 0  # median of the valid ones
+
+
+def test_lidar_sized_depth_is_brought_to_the_image_size_and_undistorted(tmp_path):
+    from neudon_core.scene.readers import ReaderOptions, read_scene
+
+    src = _scene_with_depth(tmp_path, distorted=True, depth_size=(16, 12))
+    sc = read_scene("transforms", src / "transforms.json", tmp_path / "scene", ReaderOptions(kind="object"))
+    c = sc.frames[1].camera
+    d = sc.load_depth(1)
+    assert d.shape == (c.height, c.width)
+    assert np.isclose(np.median(d[d > 0]), 1.1)
+
+
+def test_depth_of_another_aspect_ratio_is_one_line(tmp_path):
+    from neudon_core.errors import InputError
+    from neudon_core.scene.readers import ReaderOptions, read_scene
+
+    src = _scene_with_depth(tmp_path, depth_size=(20, 20))
+    with pytest.raises(InputError, match="aspect ratio"):
+        read_scene("transforms", src / "transforms.json", tmp_path / "scene", ReaderOptions(kind="object"))
+
+
+def test_depth_priors_without_depth_maps_is_one_line(tmp_path):
+    from neudon_core.scene.model import Scene
+    from neudon_core.scene.readers import ReaderOptions, read_scene
+    from neudon_core.train.trainer import check_priors
+
+    src = _scene_with_depth(tmp_path)
+    js = json.loads((src / "transforms.json").read_text())
+    for f in js["frames"]:
+        del f["depth_file_path"]
+    (src / "transforms.json").write_text(json.dumps(js))
+    sc = read_scene("transforms", src / "transforms.json", tmp_path / "scene", ReaderOptions(kind="object"))
+    with pytest.raises(ConfigError, match="depth map"):
+        check_priors(resolve_config("monosdf", "cpu"), Scene.load(sc.root))
+
+
+def test_synthetic_scene_writes_exact_z_depth(tmp_path):
+    from neudon_core.scene.synthetic import generate_scene
+
+    sc = generate_scene(tmp_path / "s", "object", n_views=2, width=24, height=24, spp=1, progress=False)
+    c = sc.frames[0].camera
+    d = sc.load_depth(0)
+    m = sc.load_mask(0)
+    assert d.shape == (24, 24) and (d[~m] == 0).all() and (d[m] > 0).all()
+    # the hit point of the centre pixel, back along the optical axis, lies on the GT mesh
+    import trimesh
+
+    mesh = trimesh.load(sc.gt_mesh_path(), process=False)
+    v, u = 12, 12
+    z = float(d[v, u])
+    x_cam = np.array([(u + 0.5 - c.cx) / c.fx * z, (v + 0.5 - c.cy) / c.fy * z, z])
+    x = c.c2w[:3, :3] @ x_cam + c.c2w[:3, 3]
+    import open3d as o3d
+
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    dist = rs.compute_distance(o3d.core.Tensor(x[None].astype(np.float32))).numpy()
+    assert dist[0] < 1e-3 * np.linalg.norm(mesh.extents)
+
+
+def test_fit_with_depth_priors_runs_and_logs_the_term(tmp_path):
+    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.train import fit
+
+    generate_scene(tmp_path / "s", "object", n_views=6, width=32, height=32, spp=1, progress=False)
+    cfg = resolve_config("neudonatello", "cpu", iters=4, overrides=[*prior_overrides("depth"), "train.eval_views=0",
+                                                                    "train.rays=128"])
+    r = fit(tmp_path / "s", tmp_path / "run", cfg, show_progress=False)
+    assert r.status == "done"
+    logs = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert any("depth" in rec for rec in logs)
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["priors"] == ["depth"]
+
+
+def test_cached_bench_entries_survive_a_new_config_key_at_its_default():
+    from neudon_core.bench.signature import same_signature, same_train_config
+
+    new = resolve_config("baseline", "cpu").to_dict()
+    old = json.loads(json.dumps(new))
+    del old["loss"]["depth"]  # made before the key existed: it ran with no depth term
+    assert same_train_config(old, new)
+    assert same_signature({"res": 384, "config": old}, {"res": 384, "config": new}, "config")
+    assert not same_signature({"res": 256, "config": old}, {"res": 384, "config": new}, "config")
+    prior = resolve_config("baseline", "cpu", overrides=["loss.depth=0.1"]).to_dict()
+    assert not same_train_config(old, prior)  # the key is on now: the old entry did not have it
+    old["loss"]["rgb"] = 2.0
+    assert not same_train_config(old, new)
