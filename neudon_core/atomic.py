@@ -28,9 +28,15 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
-        with open(tmp_path, "rb+") as fh:
-            os.fsync(fh.fileno())
+        try:
+            yield tmp_path
+            with open(tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+        except OSError as e:  # a full disk mid-write: name the file the user asked for, not our temp name
+            if e.filename in (None, str(tmp_path)):
+                raise OSError(e.errno, f"{e.strerror or e}; the previous file, if any, is unchanged",
+                              str(target)) from None
+            raise
         os.chmod(tmp_path, _mode_for(target))
         os.replace(tmp_path, target)
         _fsync_dir(target.parent)

@@ -167,6 +167,41 @@ def test_a_writer_that_reports_failure_is_not_committed(tmp_path):
     assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["cloud.ply"]
 
 
+def test_a_disk_that_fills_during_a_mesh_write_keeps_the_old_mesh(tmp_path, monkeypatch):
+    """ENOSPC halfway through the PLY: the old mesh stays byte-identical, no temp file is left, and the
+    error names the mesh (the CLI prints it as one line, exit 3)."""
+    import builtins
+    import errno
+
+    from neudon_core.mesh import ply
+
+    target = tmp_path / "mesh.ply"
+    v, f = np.random.rand(50, 3), np.random.randint(0, 50, (80, 3))
+    ply.write_ply(target, v, f)
+    before = target.read_bytes()
+    real_open = builtins.open
+
+    class Full:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            self.fh.close()
+
+        def write(self, data):
+            self.fh.write(data[: len(data) // 2])
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ply, "open", lambda p, mode="r", *a, **k: Full(real_open(p, mode, *a, **k)), raising=False)
+    with pytest.raises(OSError) as ei:
+        ply.write_ply(target, v * 2, f)
+    assert ei.value.filename == str(target) and ei.value.errno == errno.ENOSPC
+    assert target.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["mesh.ply"]
+
+
 @pytest.mark.parametrize("field,value,needle", [
     ("w", "abc", "non-numeric"), ("w", None, "non-numeric"), ("w", float("inf"), "infinite"),
     ("fl_x", float("inf"), "infinite"), ("k1", float("nan"), "NaN"), ("k1", 1e6, "implausible distortion"),

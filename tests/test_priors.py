@@ -19,7 +19,8 @@ def test_scale_shift_invariant_loss_is_zero_for_an_affine_copy_per_image():
     ids = torch.arange(300) % 3
     a, b = torch.tensor([2.0, 0.5, 7.0]), torch.tensor([0.3, -1.0, 4.0])
     depth = a[ids] * truth + b[ids]  # another affine map in each image
-    assert float(L.depth_prior(truth, depth, ids, 3)) < 1e-8
+    assert float(L.depth_prior(truth, depth, ids, 3)) < 1e-6
+    assert float(L.depth_prior(truth, depth, ids, 3, target_scale=50.0)) < 1e-4  # MonoSDF's target scaling
     assert float(L.depth_prior(truth, depth, ids, 3, align="none")) > 1.0  # metric comparison sees the difference
     noisy = depth + 0.1 * torch.randn(300, generator=g)
     assert float(L.depth_prior(truth, noisy, ids, 3)) > 1e-3  # the loss is not zero for anything
@@ -50,7 +51,7 @@ def test_normal_prior_is_zero_for_equal_directions_and_positive_otherwise():
 
 
 def test_priors_option_and_preset():
-    assert prior_overrides("depth") == ["loss.depth=0.1", "train.batch_images=8"]
+    assert prior_overrides("depth") == ["loss.depth=0.1", "train.batch_images=8", "loss.depth_target_scale=50.0"]
     with pytest.raises(ConfigError):
         prior_overrides("lidar")
     cfg = resolve_config("neudonatello", "cpu", overrides=prior_overrides("depth"))
@@ -58,6 +59,7 @@ def test_priors_option_and_preset():
     assert used_priors(resolve_config("neudonatello", "cpu")) == ()
     m = resolve_config("monosdf", "cpu")
     assert used_priors(m) == ("depth",) and m.loss.eikonal == 0.1 and not m.model.uncertainty
+    assert m.loss.depth_target_scale == 50.0
 
 
 def _scene_with_depth(tmp_path, distorted: bool = False, depth_size=None):

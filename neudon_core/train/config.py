@@ -23,6 +23,7 @@ PRESETS = ("neudonatello", "ambiguity", "baseline", "n", "na", "position", "posi
            "neuralangelo", "monosdf", "geo-neus", "neuralwarp")
 PRIORS = ("depth", "normal")  # what `fit --priors` can read from a scene (loss.depth / loss.normal)
 PRIOR_WEIGHTS = {"depth": 0.1, "normal": 0.05}  # MonoSDF's lambda_2 and lambda_3
+MONOSDF_DEPTH_SCALE = 50.0  # MonoSDF's code multiplies the depth targets by 50 (+0.5) before the alignment
 
 
 @dataclass
@@ -111,6 +112,8 @@ class LossConfig:
     curvature: float = 0.0  # Neuralangelo
     depth: float = 0.0  # depth prior weight (fit --priors depth; MonoSDF 0.1): the scene's depth maps
     depth_align: str = "image"  # image: scale-and-shift-invariant per image (MonoSDF) | none: metric depth
+    depth_target_scale: float = 1.0  # MonoSDF's code: targets x 50 + 0.5 before the fit (sets the strength;
+    # fit --priors depth and preset monosdf use 50)
     normal: float = 0.0  # normal prior weight (fit --priors normal; MonoSDF 0.05): the scene's normal maps
     points: float = 0.0  # Geo-NeuS: mean |f| at the scene's sparse SfM points (train.multiview)
     points_batch: int = 1024
@@ -266,6 +269,7 @@ def _apply_preset(cfg: Config, preset: str) -> None:
         l.eikonal = 0.1  # MonoSDF's lambda_1
         l.depth = PRIOR_WEIGHTS["depth"]
         l.depth_align = "image"
+        l.depth_target_scale = MONOSDF_DEPTH_SCALE
         t.batch_images = 8
     elif preset in ("geo-neus", "neuralwarp"):  # built on NeuS / VolSDF, RGB only, plus their multi-view terms
         _apply_preset(cfg, "neus" if preset == "geo-neus" else "volsdf")
@@ -308,7 +312,7 @@ def prior_overrides(text: str) -> list[str]:
         raise ConfigError(f"--priors {text!r}: expected a comma-separated list of {', '.join(PRIORS)}")
     out = [f"loss.{n}={PRIOR_WEIGHTS[n]}" for n in names]
     if "depth" in names:
-        out.append("train.batch_images=8")  # the per-image scale-and-shift fit needs rays of few images
+        out += ["train.batch_images=8", f"loss.depth_target_scale={MONOSDF_DEPTH_SCALE}"]  # the per-image scale-and-shift fit needs rays of few images
     return out
 
 
@@ -405,8 +409,9 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.mask_kind must be sdf or opacity")
     if cfg.loss.depth_align not in ("image", "none"):
         raise ConfigError("loss.depth_align must be image (scale-and-shift per image) or none (metric depth)")
-    if cfg.loss.depth < 0 or cfg.loss.normal < 0 or cfg.train.batch_images < 0:
-        raise ConfigError("loss.depth, loss.normal and train.batch_images must not be negative")
+    if cfg.loss.depth < 0 or cfg.loss.normal < 0 or cfg.train.batch_images < 0 or cfg.loss.depth_target_scale <= 0:
+        raise ConfigError("loss.depth, loss.normal and train.batch_images must not be negative, "
+                          "loss.depth_target_scale must be positive")
     for k in ("grad_stage1", "grad_stage2"):
         if getattr(cfg.train, k) not in ("numerical", "analytic"):
             raise ConfigError(f"train.{k} must be numerical or analytic")

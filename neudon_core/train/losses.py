@@ -104,12 +104,15 @@ def scale_shift(pred: torch.Tensor, gt: torch.Tensor, group: torch.Tensor | None
 
 
 def depth_prior(pred: torch.Tensor, gt: torch.Tensor, group: torch.Tensor | None = None, n_groups: int = 1,
-                align: str = "image") -> torch.Tensor:
-    """MonoSDF's scale-and-shift-invariant depth loss: mean (a pred + b - gt)^2 / 2 over rays with a depth,
-    (a, b) solved per image in closed form (gradient flows through them, as in MonoSDF); align="none"
-    compares metric depth directly (a sensor's, in the scene's normalised units)."""
+                align: str = "image", target_scale: float = 1.0) -> torch.Tensor:
+    """MonoSDF's scale-and-shift-invariant depth loss: mean (a pred + b - gt')^2 / 2 over rays with a depth,
+    (a, b) solved per image in closed form (gradient flows through them, as in MonoSDF), gt' = gt *
+    target_scale + 0.5 (MonoSDF's code scales its targets by 50 before the fit, which sets the term's
+    strength: the loss grows with the square of the target's scale). align="none" compares metric depth
+    (a sensor's, in the scene's normalised units), both sides times target_scale."""
     if align == "none":
-        return 0.5 * ((pred - gt) ** 2).mean()
+        return 0.5 * (((pred - gt) * target_scale) ** 2).mean()
+    gt = gt * target_scale + 0.5
     a, b = scale_shift(pred, gt, group, n_groups)
     return 0.5 * ((a * pred + b - gt) ** 2).mean()
 

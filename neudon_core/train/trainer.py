@@ -176,7 +176,7 @@ class Trainer:
                 ids = batch["image_ids"][ok]
                 z = out["depth"][ok] * batch["depth_cos"][ok]  # rendered distance along the ray -> z-depth
                 parts["depth"] = (lc.depth, L.depth_prior(z, batch["depth"][ok], ids, len(self.data.indices),
-                                                          lc.depth_align))
+                                                          lc.depth_align, lc.depth_target_scale))
         if self.multiview is not None:
             parts.update(self.multiview.parts(self.fields, batch, out, step))
         if lc.mask > 0 and "mask" in batch:
