@@ -183,11 +183,13 @@ def test_health_check_variance_opacity_and_cameras(unmasked):
     s = Scene.load(unmasked)
     cfg = resolve_config("neudonatello", "cpu", 1000, ["render.background=none"])
     hc = HealthCheck(cfg, s, HealthConfig(min_step=0))
-    assert not hc.update(10, _rec(10, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=3.0))  # at the bound: normal
-    assert not hc.update(200, _rec(200, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0))  # early: normal
-    w = hc.update(300, _rec(300, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0, acc_mean=0.999))
+    assert not hc.update(10, _rec(10, 15.0, var_mean=0.95, var_cap=1.0, var_raw_mean=3.0))  # at the bound: normal
+    assert not hc.update(200, _rec(200, 15.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0))  # early: normal
+    healthy = HealthCheck(cfg, s, HealthConfig(min_step=0))  # saturated but fitting well: no warning
+    assert not healthy.update(300, _rec(300, 28.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0))
+    w = hc.update(300, _rec(300, 15.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0, acc_mean=0.999))
     assert any("runs away" in x for x in w) and any("opacity" in x for x in w)
-    assert not hc.update(315, _rec(315, 20.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0, acc_mean=0.999))
+    assert not hc.update(315, _rec(315, 15.0, var_mean=0.95, var_cap=1.0, var_raw_mean=5000.0, acc_mean=0.999))
 
     class FakeTrainer:  # a field that is negative everywhere: every camera inside the solid
         scene, device = s, torch.device("cpu")

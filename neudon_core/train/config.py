@@ -274,7 +274,8 @@ def _apply_preset(cfg: Config, preset: str) -> None:
     elif preset in ("geo-neus", "neuralwarp"):  # built on NeuS / VolSDF, RGB only, plus their multi-view terms
         _apply_preset(cfg, "neus" if preset == "geo-neus" else "volsdf")
         if preset == "geo-neus":
-            l.points, l.ncc = 1.0, 0.5  # SDF on the SfM points (sdfstudio's multiplier 1.0) and NCC (our weight)
+            l.points, l.ncc = 1.0, 0.1  # SDF on the SfM points (sdfstudio's multiplier 1.0) and NCC (our weight:
+            # 0.5 made the icl fit diverge when the term came on; examples/benchmarks.md)
         else:
             l.warp = 0.1  # our weight; NeuralWarp fine-tunes a trained VolSDF, here the term starts at mv_start
         return

@@ -21,6 +21,7 @@ class HealthConfig:
     psnr_floor_db: float = 14.0  # below this at psnr_frac the fit is not working at all
     var_runaway: float = 1000.0  # phi_u's raw output above this many times the bound: running away (the demo: ~200x)
     var_frac: float = 0.3  # ... still so at this share of the run (early on, while colours are wrong, it is normal)
+    var_psnr_db: float = 20.0  # ... and only while the training PSNR is below this (see `update`)
     acc_full: float = 0.985  # mean opacity above this on an unmasked object: geometry paints the backdrop
     camera_every: int = 250  # steps between checks of the SDF at the camera centres
 
@@ -66,8 +67,12 @@ class HealthCheck:
                 out += self._warn("psnr", f"training PSNR is {last:.1f} dB at step {step} (it was {first:.1f} dB at the "
                                           f"start): the fit is not working. Likely cause: {self._causes()}")
         # phi_u's own output running away (the bound keeps what is used finite; this says why it is pinned there)
+        # Only beside a failing fit: on healthy runs phi_u asks for 10^3-10^4 x its bound too (clean unmasked
+        # object 2750x, icl_livingroom1 1522x at 32 dB / 27 dB), so alone it is the method's normal state at the
+        # cpu profile (the uncertainty issue), not news a user can act on.
         cap, raw = rec.get("var_cap", 0.0), rec.get("var_raw_mean", 0.0)
-        if cap and raw > hc.var_runaway * cap and step >= hc.var_frac * iters:
+        failing = bool(self._psnr) and float(np.median([p for _, p in self._psnr[-8:]])) < hc.var_psnr_db
+        if cap and raw > hc.var_runaway * cap and step >= hc.var_frac * iters and failing:
             why = self._causes() if self._psnr and self._psnr[-1][1] < self.hc.psnr_floor_db else (
                 "colour the surface cannot explain: exposure or white-balance changes between the photos, reflections, "
                 "or a background the model lacks")

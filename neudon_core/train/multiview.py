@@ -151,9 +151,13 @@ def surface_crossing(f: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, to
     f1 = f.gather(1, (i + 1)[:, None])[:, 0]
     t0 = t.gather(1, i[:, None])[:, 0]
     t1 = t.gather(1, (i + 1)[:, None])[:, 0]
-    den = f0 - f1
-    w = f0 / torch.where(den.abs() > 1e-9, den, torch.full_like(den, 1e-9))
-    return t0 + w.clamp(0, 1) * (t1 - t0), has
+    # t = t0 + f0 * (t1 - t0) / (f0 - f1), with the inverse slope held fixed: the gradient then moves the zero
+    # along the ray by f0's change (bounded), not by 1 / (f0 - f1)^2, which blows up where two samples have
+    # nearly the same SDF (measured: the geo-neus fit on icl diverged at the step the term came on)
+    den = (f0 - f1).detach()
+    slope = ((t1 - t0) / torch.where(den > 1e-9, den, torch.full_like(den, 1e-9))).clamp(max=10.0)
+    step = (f0 * slope).clamp(min=torch.zeros_like(t0), max=(t1 - t0))
+    return t0 + step, has
 
 
 def sparse_point_sdf(sdf_fn, points: torch.Tensor) -> torch.Tensor:
