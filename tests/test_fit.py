@@ -304,3 +304,22 @@ def test_mask_rays_draws_that_share_inside_the_masks(tiny_scene):
     uniform = float(src.sample(4000)["mask"].float().mean())
     inside = float(src.sample(4000, 0.75)["mask"].float().mean())
     assert uniform < 0.7 and inside >= 0.75 + 0.25 * uniform - 0.03
+
+
+def test_a_finished_run_can_be_extended(tiny_scene, tmp_path):
+    """fit --resume --iters N on a finished run: it goes on from its step, stage 2 stays stage 2."""
+    from neudon_core.train.stages import stage_at
+    from neudon_core.train.trainer import extended_config
+
+    run = tmp_path / "run"
+    cfg = tiny(iters=8)
+    assert fit(tiny_scene, run, cfg, show_progress=False).status == "done"
+    ext = extended_config(cfg, 8, 16)
+    assert ext.train.iters == 16 and stage_at(ext, 8) == stage_at(cfg, 7) == 2  # the switch keeps its step
+    with pytest.raises(ConfigError, match="already at step"):
+        extended_config(cfg, 8, 8)
+    r = fit(tiny_scene, run, None, resume=True, show_progress=False, extend_to=12)
+    assert r.status == "done" and r.step == 12
+    assert json.loads((run / "config.json").read_text())["train"]["iters"] == 12
+    steps = [json.loads(x)["step"] for x in (run / "log.jsonl").read_text().splitlines()]
+    assert steps == sorted(steps) and steps[-1] == 12

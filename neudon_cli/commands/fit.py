@@ -20,7 +20,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         preset: Optional[str] = typer.Option(None, "--preset", "-p", help=PRESET_HELP),
         profile: Optional[ProfileName] = typer.Option(None, "--profile",
                                               help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
-        iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it)"),
+        iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it); with "
+                                            "--resume alone: lengthen the run, a finished one too"),
         set_: List[str] = typer.Option([], "--set", help="config override key=value, repeatable (e.g. loss.nll=0.02)"),
         resume: bool = typer.Option(False, "--resume", help="continue the run in --out exactly where it stopped"),
         stop_at: Optional[int] = typer.Option(None, "--stop-at", help="stop after this step with a checkpoint"),
@@ -58,6 +59,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             preset = preset or file_values.get("preset")
             profile = profile or file_values.get("profile")
         explicit = preset is not None or profile is not None or iters is not None or bool(set_) or config is not None
+        extend_to = None
+        if resume and iters is not None and not (preset or profile or set_ or config is not None):
+            explicit, extend_to = False, iters  # --resume --iters N alone: lengthen the run (a finished one too)
         cfg = (resolve_config(preset or "neudonatello", profile, iters, list(set_), file_values, str(config))
                if (explicit or not resume) else None)
 
@@ -68,13 +72,15 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                           highlight=False)
             if "masks" in info:
                 console.print(f"masks: {info['masks']}", highlight=False)
+            if info.get("extended"):
+                console.print(info["extended"], highlight=False)
             if info.get("multiview"):
                 console.print(f"multi-view terms: {info['multiview']}", highlight=False)
             if info.get("priors"):
                 console.print(f"[bold yellow]uses {' and '.join(info['priors'])} priors[/] (not an RGB-only result)",
                               highlight=False)
 
-        res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device, on_start=header)
+        res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device, on_start=header, extend_to=extend_to)
         t = Table(title=f"neudon fit: {res.status}")
         t.add_column("run")
         t.add_column("step", justify="right")

@@ -436,10 +436,28 @@ def _trim_log(run_dir: Path, step: int) -> None:
     write_text(p, "".join(k + "\n" for k in keep))
 
 
+def extended_config(saved: Config, step: int, iters: int) -> Config:
+    """A run's config lengthened to `iters` from `step` on (fit --resume --iters N on a finished run).
+
+    Every schedule is a fraction of the run, so it now runs on the new length; the stage switch alone keeps
+    its absolute step, so a run already in stage 2 never goes back to stage 1 (phi_u stays frozen)."""
+    from ..errors import ConfigError
+
+    if iters <= step:
+        raise ConfigError(f"--iters {iters}: the run is already at step {step}; extend it to more iterations")
+    cfg = Config.from_dict(saved.to_dict())
+    switch = saved.train.stage_switch * saved.train.iters
+    cfg.train.iters = int(iters)
+    if saved.train.stage_switch < 1.0:
+        cfg.train.stage_switch = switch / iters
+    return cfg
+
+
 def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None, resume: bool = False,
         stop_at: int | None = None, device: str | None = None, show_progress: bool = True,
-        on_start=None) -> FitResult:
-    """Train (or resume) one run. `stop_at` ends after that step with a checkpoint (status 'stopped')."""
+        on_start=None, extend_to: int | None = None) -> FitResult:
+    """Train (or resume) one run. `stop_at` ends after that step with a checkpoint (status 'stopped');
+    `extend_to` (with resume) lengthens the run to that many iterations (`extended_config`)."""
     from .previews import save_preview
 
     run_dir = Path(run_dir)
@@ -467,9 +485,13 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
         _check_no_other_run(run_dir)
     bg_reason = resolve_background(cfg, scene)  # before the config check: a saved run's config is resolved
+    extended = None
     if resume:
         ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
         check_same_config(runs.checkpoint_path(run_dir), ck, cfg)
+        if extend_to is not None and extend_to != cfg.train.iters:
+            extended = (cfg.train.iters, int(extend_to))
+            cfg = extended_config(cfg, int(ck["step"]), int(extend_to))
     trainer = Trainer(scene, cfg, dev)
     trainer.background_reason = bg_reason or "as in the run's config"
     if ck is not None:
@@ -501,6 +523,10 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         images = f"{c0.width}x{c0.height}" + (f" -> {c1.width}x{c1.height} (downscale {trainer.scene.downscale})"
                                              if trainer.scene.downscale > 1 else "")
         info = {"background": trainer.background_reason, "images": images, "priors": list(trainer.priors)}
+        if extended is not None:
+            info["extended"] = (f"extended from {extended[0]} to {extended[1]} iterations at step {trainer.step_i}: the "
+                                f"schedules now run on {extended[1]} (the stage switch stays at step "
+                                f"{round(cfg.train.stage_switch * cfg.train.iters)})")
         if trainer.multiview is not None:
             terms = [n for n, w in (("sparse-point SDF", cfg.loss.points), ("NCC at the zero crossing", cfg.loss.ncc),
                                     ("patch warping", cfg.loss.warp)) if w > 0]
