@@ -115,3 +115,22 @@ def test_geo_neus_and_neuralwarp_presets_train_with_their_terms(tmp_path):
         logs = [json.loads(line) for line in (tmp_path / preset / "log.jsonl").read_text().splitlines()]
         seen = set().union(*[set(rec) for rec in logs])
         assert all(t in seen for t in terms), (preset, sorted(seen))
+
+
+def test_sdf_slice_picture_of_a_sphere(tmp_path):
+    from neudon_core.report.sdf_slice import save_sdf_slice, slice_grid
+    from neudon_core.scene.synthetic import generate_scene
+
+    pts, (k, i, j) = slice_grid("y", 0.25, 8)
+    assert pts.shape == (64, 3) and np.all(pts[:, 1] == 0.25) and (k, i, j) == (1, 0, 2)
+
+    class Sphere:
+        def sdf(self, x):
+            return x.norm(dim=-1) - 0.5
+
+    sc = generate_scene(tmp_path / "s", "object", n_views=2, width=16, height=16, spp=1, progress=False)
+    out = save_sdf_slice(Sphere(), sc, tmp_path / "slice.png", "z", 0.0, res=64)
+    import cv2
+
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[0] > 100
