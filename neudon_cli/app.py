@@ -57,7 +57,12 @@ def main() -> None:
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]")
         sys.exit(130)
-    except _click.ClickException as e:  # usage errors: click's own one-line message
+    except _click.UsageError as e:  # a bad option value or a missing argument: one line, as for bad input
+        msg = e.format_message().replace("Value error, ", "")
+        cmd = f" (see 'neudon {e.ctx.command_path.split(' ', 1)[1]} --help')" if e.ctx is not None and " " in e.ctx.command_path else ""
+        console.print(f"[bold red]error:[/] {msg}{cmd}", highlight=False, soft_wrap=True)
+        sys.exit(2)
+    except _click.ClickException as e:
         e.show()
         sys.exit(2)
     except typer.Abort:

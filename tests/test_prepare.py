@@ -56,15 +56,15 @@ def test_bad_image_folders_exit_2(tmp_path, monkeypatch, capsys):
 def test_bad_options_exit_2_before_sfm(tmp_path, monkeypatch, capsys):
     write_images(tmp_path / "imgs", 3)
     code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--matcher", "magic"], monkeypatch, capsys)
-    _one_clean_line(code, err, "unknown matcher 'magic'")
+    _one_clean_line(code, err, "'magic' is not one of 'auto', 'exhaustive', 'sequential'")
     code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--kind", "planet"], monkeypatch, capsys)
-    _one_clean_line(code, err, "unknown scene kind 'planet'")
+    _one_clean_line(code, err, "'planet' is not one of 'object', 'indoor', 'outdoor'")
     code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--from", "xyz"], monkeypatch, capsys)
-    _one_clean_line(code, err, "unknown input format 'xyz'")
+    _one_clean_line(code, err, "Invalid value for '--from': 'xyz'")
     code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--camera-model", "fisheye9"], monkeypatch, capsys)
     _one_clean_line(code, err, "--camera-model must be one of")
     code, err = run_cli(["prepare", tmp_path / "imgs", "-o", tmp_path / "s", "--mapper", "magic"], monkeypatch, capsys)
-    _one_clean_line(code, err, "--mapper one of")
+    _one_clean_line(code, err, "'magic' is not one of 'incremental', 'global'")
 
 
 def test_sfm_registering_too_few_exits_2(tmp_path, monkeypatch, capsys):
