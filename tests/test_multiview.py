@@ -11,15 +11,9 @@ from neudon_core.train import multiview as MV
 
 
 def _cam(center, target, f=60.0, w=64, h=48):
-    z = np.asarray(target, float) - center
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    c2w = np.eye(4)
-    c2w[:3, :3] = np.stack([x, y, z], 1)
-    c2w[:3, 3] = center
-    return np.array([f, f, w / 2, h / 2]), c2w
+    from neudon_core.scene.synthetic import look_at
+
+    return np.array([f, f, w / 2, h / 2]), look_at(np.asarray(center, float), target, up=(0.0, 1.0, 0.0))
 
 
 def _texture(X, Y):

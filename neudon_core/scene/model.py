@@ -356,20 +356,16 @@ def validate(scene: Scene, check_files: bool = True) -> None:
             wh = image_size(p)
             if wh != (c.width, c.height):
                 raise InputError(f"{p}: image is {wh[0]}x{wh[1]} but scene.json says {c.width}x{c.height}")
-            if f.mask is not None:
-                mp = scene.root / f.mask
-                if not mp.is_file():
-                    raise InputError(f"{mp}: mask file is missing")
-                if image_size(mp) != (c.width, c.height):
-                    raise InputError(f"{mp}: mask size does not match its image")
-            if f.depth is not None:
-                from .images import depth_size
+            from .images import depth_size
 
-                dp = scene.root / f.depth
-                if not dp.is_file():
-                    raise InputError(f"{dp}: depth file is missing")
-                if depth_size(dp) != (c.width, c.height):
-                    raise InputError(f"{dp}: depth map size does not match its image {c.width}x{c.height}")
+            for rel, what, size_of in ((f.mask, "mask", image_size), (f.depth, "depth map", depth_size)):
+                if rel is None:
+                    continue
+                ap = scene.root / rel
+                if not ap.is_file():
+                    raise InputError(f"{ap}: {what} file is missing")
+                if size_of(ap) != (c.width, c.height):
+                    raise InputError(f"{ap}: {what} size does not match its image {c.width}x{c.height}")
     if not scene.split_indices("train"):
         raise InputError(f"{sj}: no training images (every frame is split 'test')")
     if check_files and scene.points is not None and not (scene.root / scene.points).is_file():
