@@ -114,6 +114,17 @@ def write_with(target: str | os.PathLike, writer: Callable[[Path], Any]) -> Path
     return Path(target)
 
 
+def write_npy(target: str | os.PathLike, array: Any) -> Path:
+    """A .npy written atomically (through a file handle: np.save would append .npy to the temp name)."""
+    import numpy as np
+
+    def save(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            np.save(fh, np.asarray(array), allow_pickle=False)
+
+    return write_with(target, save)
+
+
 def _json_default(o: Any) -> Any:
     try:
         import numpy as np

@@ -139,13 +139,9 @@ def read_source_depth(path: Path, unit: float) -> np.ndarray:
 
 
 def write_depth(path: Path, depth: np.ndarray) -> Path:
-    from ..atomic import write_with
+    from ..atomic import write_npy
 
-    def save(tmp: Path) -> None:
-        with open(tmp, "wb") as fh:  # a file handle: np.save would append .npy to the temp name
-            np.save(fh, np.asarray(depth, dtype=np.float32))
-
-    return write_with(path, save)
+    return write_npy(path, np.asarray(depth, dtype=np.float32))
 
 
 def read_depth(path: Path) -> np.ndarray:

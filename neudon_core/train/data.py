@@ -73,8 +73,9 @@ class RaySource:
             per = torch.full((k,), n // k, dtype=torch.long)
             per[: n - int(per.sum())] += 1
             img = torch.repeat_interleave(pick, per)
-            counts = (self.offsets[1:] - self.offsets[:-1]).cpu()
-            idx = self.offsets.cpu()[img] + (torch.rand(n) * counts[img]).long().clamp_max(counts[img] - 1)
+            off = self.offsets.cpu()
+            counts = off[1:] - off[:-1]
+            idx = off[img] + (torch.rand(n) * counts[img]).long().clamp_max(counts[img] - 1)
             return self.rays_for(idx.to(self.device))
         n_in = int(round(n * inside_share)) if self.mask is not None else 0
         idx = torch.randint(self.n_pixels, (n - n_in,))

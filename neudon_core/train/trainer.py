@@ -417,8 +417,9 @@ def _write_info(run_dir: Path, scene: Scene, cfg: Config, step: int, status: str
             "profile": cfg.profile, "step": step, "iters": cfg.train.iters, "status": status, **extra}
     from .config import used_priors
 
-    if used_priors(cfg):
-        info["priors"] = list(used_priors(cfg))  # not an RGB-only result: bench tables say so
+    priors = used_priors(cfg)
+    if priors:
+        info["priors"] = list(priors)  # not an RGB-only result: bench tables say so
     write_json(run_dir / runs.RUN_INFO, info)
 
 

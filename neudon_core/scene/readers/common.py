@@ -224,14 +224,10 @@ def finish_scene(
     if points is not None:
         src.setdefault("num_points", int(len(points)))
         if len(points):  # kept for the sparse-point SDF loss (Geo-NeuS)
-            from ...atomic import write_with
-
-            def save(tmp: Path) -> None:
-                with open(tmp, "wb") as fh:
-                    np.save(fh, np.asarray(points, dtype=np.float64).reshape(-1, 3))
+            from ...atomic import write_npy
 
             points_rel = POINTS_FILE
-            write_with(Path(out) / points_rel, save)
+            write_npy(Path(out) / points_rel, np.asarray(points, dtype=np.float64).reshape(-1, 3))
     scene = Scene(root=Path(out), frames=frames, kind=kind, normalization=normalization, gt_mesh=gt_mesh, source=src,
                   background=opts.bg_model, points=points_rel)
     scene.save()
