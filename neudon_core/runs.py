@@ -6,6 +6,7 @@ Layout (one place, so every command agrees):
     RUN/checkpoints/last.pt    newest checkpoint (atomic; torch.load(weights_only=True) safe)
     RUN/log.jsonl              one JSON object per logged step
     RUN/previews/              held-out-view PNGs (rgb / depth / normal / uncertainty / scale)
+    RUN/tensorboard/           TensorBoard event files: the log's scalars and the previews
     RUN/mesh.ply               default output of `neudon mesh RUN`
     RUN/eval/                  default output of `neudon eval RUN`
 """
@@ -24,6 +25,7 @@ CHECKPOINTS = "checkpoints"
 LAST = "last.pt"
 LOG = "log.jsonl"
 PREVIEWS = "previews"
+TENSORBOARD = "tensorboard"
 MESH = "mesh.ply"
 EVAL = "eval"
 

@@ -323,3 +323,33 @@ def test_a_finished_run_can_be_extended(tiny_scene, tmp_path):
     assert json.loads((run / "config.json").read_text())["train"]["iters"] == 12
     steps = [json.loads(x)["step"] for x in (run / "log.jsonl").read_text().splitlines()]
     assert steps == sorted(steps) and steps[-1] == 12
+
+
+def _tb_events(run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"scalars": 0, "images": 0})
+    acc.Reload()
+    return acc
+
+
+def test_tensorboard_scalars_and_previews_survive_a_resume(tiny_scene, tmp_path):
+    cfg = tiny(iters=40, extra=["train.log_every=5", "train.preview_every=20", "train.eval_views=1"])
+    run = tmp_path / "run"
+    fit(tiny_scene, run, cfg, stop_at=20, show_progress=False)
+    at20 = checkpoint_path(run).read_bytes()
+    fit(tiny_scene, run, None, resume=True, stop_at=30, show_progress=False)
+    checkpoint_path(run).write_bytes(at20)  # as if killed at step 30 with the last checkpoint at step 20
+    fit(tiny_scene, run, None, resume=True, show_progress=False)
+    acc = _tb_events(run)
+    tags = acc.Tags()
+    for tag in ("loss/total", "loss/rgb", "loss/eikonal", "train/psnr", "scale/mean", "variance/mean", "lr/fields",
+                "eval/psnr_held_out"):
+        assert tag in tags["scalars"], (tag, tags["scalars"])
+    steps = [e.step for e in acc.Scalars("loss/total")]
+    assert steps == list(range(5, 41, 5))  # one value per logged step: steps 25, 30 of the lost session purged
+    logged = {json.loads(x)["step"]: json.loads(x)["loss"] for x in (run / "log.jsonl").read_text().splitlines()}
+    assert all(abs(e.value - logged[e.step]) < 1e-5 * max(1.0, abs(e.value)) for e in acc.Scalars("loss/total"))
+    assert {"preview/rgb", "preview/normal"} <= set(tags["images"])
+    fit(tiny_scene, tmp_path / "quiet", tiny(iters=5), show_progress=False, tensorboard=False)
+    assert not (tmp_path / "quiet" / "tensorboard").exists()

@@ -150,3 +150,50 @@ def test_mesh_exports_by_suffix_and_decimates(tmp_path, monkeypatch, neudon):
     assert 0 < len(small.faces) <= 520 and "sdf_variance" in small.metadata["_ply_raw"]["vertex"]["data"].dtype.names
     r = np.linalg.norm(small.vertices - _Scene.normalization.center, axis=1)
     assert np.abs(r - 1.2).max() < 0.05  # still the sphere
+
+
+def _texture_vs_vertex_colours(textured, ply) -> float:
+    """Mean |texture colour - vertex colour| at random points of every face (both interpolated there)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    f = textured.faces
+    b = rng.dirichlet([1.0, 1.0, 1.0], len(f))
+    uv = (b[:, :, None] * textured.visual.uv[f]).sum(1)
+    mat = textured.visual.material  # OBJ: SimpleMaterial.image; GLB: PBRMaterial.baseColorTexture
+    image = getattr(mat, "image", None) or mat.baseColorTexture
+    tex = trimesh.visual.uv_to_color(uv, image)[:, :3] / 255.0
+    near = cKDTree(ply.vertices).query(textured.vertices)[1]  # atlas vertices copy mesh vertices (seams twice)
+    vc = ply.visual.vertex_colors[near, :3] / 255.0
+    return float(np.abs(tex - (b[:, :, None] * vc[f]).sum(1)).mean())
+
+
+def test_textured_export_matches_the_vertex_colours(tmp_path, monkeypatch, neudon):
+    _fake_loader(monkeypatch)
+    run = make_run(tmp_path)
+    assert neudon("mesh", run, "--res", "45", "--block", "16")[0] == 0
+    ply = trimesh.load(run / "mesh.ply", process=False)
+    out = tmp_path / "tex.obj"
+    code, err = neudon("mesh", run, "--res", "45", "--block", "16", "--textured", "--texture-size", "512", "-o", out)
+    assert code == 0, err
+    assert (tmp_path / "tex.mtl").is_file() and (tmp_path / "tex.png").is_file()
+    assert "map_Kd tex.png" in (tmp_path / "tex.mtl").read_text()
+    m = trimesh.load(out, process=False)
+    assert isinstance(m.visual, trimesh.visual.TextureVisuals) and len(m.faces) == len(ply.faces)
+    diff = _texture_vs_vertex_colours(m, ply)
+    print(f"textured OBJ vs vertex colours: mean abs difference {diff:.4f}")
+    assert diff < 0.05
+    glb = trimesh.load(tmp_path / "tex.glb", force="mesh", process=False) if neudon(
+        "mesh", run, "--res", "45", "--block", "16", "--textured", "--texture-size", "256", "-o", tmp_path / "tex.glb")[0] == 0 else None
+    assert glb is not None and len(glb.faces) == len(ply.faces) and _texture_vs_vertex_colours(glb, ply) < 0.05
+    assert neudon("mesh", run, "--res", "45", "--block", "16", "--textured", "-o", out)[0] == 0  # ours: replaced
+
+
+def test_textured_export_refuses_ply_and_foreign_side_files(tmp_path, monkeypatch, neudon):
+    _fake_loader(monkeypatch)
+    run = make_run(tmp_path)
+    assert ".obj" in one_line_error(neudon("mesh", run, "--res", "16", "--textured", "-o", tmp_path / "m.ply"))
+    (tmp_path / "m.png").write_bytes(b"their picture")
+    msg = one_line_error(neudon("mesh", run, "--res", "16", "--textured", "-o", tmp_path / "m.obj"))
+    assert "m.png" in msg and "--force" in msg
+    assert (tmp_path / "m.png").read_bytes() == b"their picture" and not (tmp_path / "m.obj").exists()

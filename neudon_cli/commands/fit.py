@@ -34,6 +34,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         priors: Optional[str] = typer.Option(None, "--priors", help="use the scene's depth maps as a prior: 'depth' "
                                              "(MonoSDF's scale-and-shift-invariant loss, weight 0.1); the run then "
                                              "says 'uses depth priors' and is not an RGB-only result"),
+        tensorboard: bool = typer.Option(True, "--tensorboard/--no-tensorboard", help="write TensorBoard scalars and "
+                                         "previews into RUN/tensorboard (watch with: tensorboard --logdir RUN)"),
     ) -> None:
         from neudon_core.scene.model import Scene
         from neudon_core.train import fit, resolve_config
@@ -76,11 +78,13 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 console.print(info["extended"], highlight=False)
             if info.get("multiview"):
                 console.print(f"multi-view terms: {info['multiview']}", highlight=False)
+            console.print(info.get("monitor", f"watch it: tensorboard --logdir {run_dir}"), highlight=False)
             if info.get("priors"):
                 console.print(f"[bold yellow]uses {' and '.join(info['priors'])} priors[/] (not an RGB-only result)",
                               highlight=False)
 
-        res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device, on_start=header, extend_to=extend_to)
+        res = fit(scene, run_dir, cfg, resume=resume, stop_at=stop_at, device=device, on_start=header, extend_to=extend_to,
+                  tensorboard=tensorboard)
         t = Table(title=f"neudon fit: {res.status}")
         t.add_column("run")
         t.add_column("step", justify="right")

@@ -42,6 +42,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         target_faces: int = typer.Option(0, "--target-faces", help="decimate to about this many faces (quadric edge "
                                          "collapse; colours and variance are read again at the kept vertices) [default: "
                                          "0, no decimation]"),
+        textured: bool = typer.Option(False, "--textured", help="bake the colour field into a UV texture (xatlas); "
+                                      "writes .obj + .mtl + .png, or .glb with the texture inside"),
+        texture_size: int = typer.Option(2048, "--texture-size", help="texture atlas size in texels per side (about)"),
     ) -> None:
         from neudon_core.mesh.options import parse_bounds, parse_positive_int
         from neudon_core.mesh.runs import mesh_run
@@ -50,6 +53,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             from neudon_core.errors import ConfigError
 
             raise ConfigError(f"--target-faces must be >= 0 (0: no decimation), got {target_faces}")
+        if not 16 <= texture_size <= 16384:
+            from neudon_core.errors import ConfigError
+
+            raise ConfigError(f"--texture-size must be within 16..16384 texels, got {texture_size}")
         opts = dict(
             res=parse_positive_int(res, "--res"),
             block=parse_positive_int(block, "--block"),
@@ -61,7 +68,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             margin=margin,
         )
         out, result = mesh_run(run, output=output, device=device, keep_hidden=keep_hidden, force=force,
-                               target_faces=target_faces, **opts)
+                               target_faces=target_faces, textured=textured, texture_size=texture_size, **opts)
         s = result.stats
         console.print(
             _summary(
@@ -72,6 +79,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                     ("faces outside the unit sphere (dropped)", f"{s.get('faces_outside_roi', 0):,}"),
                     ("faces no camera sees (dropped)", f"{s.get('faces_hidden', 0):,}"),
                     *([("faces before decimation", f"{s['faces_before_decimation']:,}")] if "faces_before_decimation" in s else []),
+                    *([("texture", f"{s['texture']} texels, {100 * s['texture_coverage']:.0f}% inside charts")] if "texture" in s else []),
                     ("SDF samples", f"{s['sdf_samples']:,} ({100 * s['sdf_samples'] / s['dense_samples']:.3f}% of dense)"),
                     ("blocks with surface", f"{s['blocks_with_surface']} / {s['blocks_total']}"),
                     ("time", f"{s['seconds']:.1f} s"),

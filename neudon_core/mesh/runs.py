@@ -24,22 +24,31 @@ def load_run_field(run_dir: str | Path, device: torch.device) -> tuple[Any, Any]
 VARIANCE_NOTE = "sdf_variance: SDF variance beta_f^2 in world units squared"
 
 
-def check_mesh_output(out: Path, force: bool = False) -> None:
+def check_mesh_output(out: Path, force: bool = False, textured: bool = False) -> None:
     """Before any work: a mesh suffix, a writable folder, and an existing file replaced only if neudon wrote it
-    (or force)."""
+    (or force). A textured OBJ also writes OUT.mtl and OUT.png: those count as its own only beside our OBJ."""
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: output path is a folder, expected a .ply file name")
     from .export import FORMATS, MARKED
 
     if out.suffix.lower() not in FORMATS:
         raise InputError(f"{out}: neudon mesh writes {', '.join(FORMATS)}; name the output with one of them")
-    if out.is_file() and not force:
+    if textured and out.suffix.lower() not in (".obj", ".glb"):
+        raise InputError(f"{out}: --textured writes .obj (with .mtl and .png beside it) or .glb; name the output with one of them")
+    ours = False
+    if out.is_file():
         try:
             head = out.open("rb").read(4096) if out.suffix.lower() in MARKED else b""
         except OSError:
             head = b""
-        if b"neudon mesh" not in head:
+        ours = b"neudon mesh" in head
+        if not ours and not force:
             raise InputError(f"{out}: exists and was not written by neudon mesh; refusing to overwrite it (pass --force)")
+    if textured and out.suffix.lower() == ".obj" and not ours and not force:
+        for side in (out.with_suffix(".mtl"), out.with_suffix(".png")):
+            if side.exists():
+                raise InputError(f"{side}: a textured OBJ writes this file and it exists already; refusing to "
+                                 "overwrite it (pass --force, or choose another name)")
     _check_writable(out.parent)
 
 
@@ -67,13 +76,15 @@ def mesh_run(
     keep_hidden: bool = False,
     force: bool = False,
     target_faces: int = 0,
+    textured: bool = False,
+    texture_size: int = 2048,
     **mesh_options: Any,
 ) -> tuple[Path, Any]:
     """Mesh a trained run into a world-frame mesh file (default RUN/mesh.ply); -> (path, MeshResult).
 
     Connected components that no camera of the scene sees are dropped unless `keep_hidden`
     (mesh.visibility says why); `target_faces` > 0 decimates, and the attributes are then read from the
-    field at the decimated vertices."""
+    field at the decimated vertices; `textured` bakes the colours into a UV texture (mesh.texture) instead."""
     from ..device import pick_device
     from ..runs import MESH
     from .attributes import vertex_attributes
@@ -82,12 +93,14 @@ def mesh_run(
 
     run_dir = check_run(run_dir)
     out = Path(output) if output is not None else run_dir / MESH
-    check_mesh_output(out, force)
+    check_mesh_output(out, force, textured)
     field, scene = load_run_field(run_dir, pick_device(device))
     if "roi" not in mesh_options:  # rays of objects and outdoor foregrounds stay inside the unit sphere
         mesh_options["roi"] = "box" if getattr(scene, "kind", "object") == "indoor" else "sphere"
     want = {"colors": mesh_options.get("colors", True), "uncertainty": mesh_options.get("uncertainty", True)}
-    if target_faces > 0:  # attributes after decimation, at the vertices that remain
+    if textured:  # the texture holds the colour; OBJ and GLB have no variance property
+        want = {"colors": False, "uncertainty": False}
+    if target_faces > 0 or textured:  # attributes after decimation, at the vertices that remain
         mesh_options.update(colors=False, uncertainty=False)
     try:
         result = extract_mesh(field, progress=progress, **mesh_options)
@@ -105,8 +118,16 @@ def mesh_run(
             world = nz.to_world(result.vertices)
         result.colors, result.variance = vertex_attributes(field, result.vertices, progress=progress, **want)
         result.stats["vertices"], result.stats["faces"] = int(len(result.vertices)), int(len(result.faces))
-    variance = None if result.variance is None else world_variance(result.variance, nz.scale)
     comment = f"neudon mesh of {run_dir.name}, world frame"
+    if textured:
+        from .texture import bake_texture, write_textured
+
+        tex = bake_texture(field, result.vertices, result.faces, size=texture_size, progress=progress)
+        result.stats.update(texture=f"{tex.image.shape[1]}x{tex.image.shape[0]}", texture_coverage=tex.coverage)
+        write_textured(out, world, tex, comment + ", colours in the texture")
+        result.stats["output"] = str(out)
+        return out, result
+    variance = None if result.variance is None else world_variance(result.variance, nz.scale)
     if variance is not None:
         comment += f"; {VARIANCE_NOTE} (normalised-frame variance x {1.0 / nz.scale**2:.6g})"
     write_mesh(out, world, result.faces, result.colors, variance, comment=comment)

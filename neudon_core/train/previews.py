@@ -33,7 +33,7 @@ def preview_panels(r: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
     return panels
 
 
-def save_preview(trainer, run_dir: Path, frame_index: int) -> Path:
+def save_preview(trainer, run_dir: Path, frame_index: int, tb=None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -41,6 +41,8 @@ def save_preview(trainer, run_dir: Path, frame_index: int) -> Path:
 
     r = trainer.render_image(frame_index, trainer.cfg.train.preview_width)
     panels = preview_panels(r)
+    if tb is not None:
+        tb.images(trainer.step_i, panels)
     h, w = r["gt"].shape[:2]
     fig, axes = plt.subplots(1, len(panels), figsize=(2.2 * len(panels) * w / max(h, 1), 2.6), dpi=100)
     for ax, (title, img) in zip(axes, panels):

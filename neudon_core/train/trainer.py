@@ -456,9 +456,11 @@ def extended_config(saved: Config, step: int, iters: int) -> Config:
 
 def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None, resume: bool = False,
         stop_at: int | None = None, device: str | None = None, show_progress: bool = True,
-        on_start=None, extend_to: int | None = None) -> FitResult:
+        on_start=None, extend_to: int | None = None, tensorboard: bool = True) -> FitResult:
     """Train (or resume) one run. `stop_at` ends after that step with a checkpoint (status 'stopped');
-    `extend_to` (with resume) lengthens the run to that many iterations (`extended_config`)."""
+    `extend_to` (with resume) lengthens the run to that many iterations (`extended_config`); `tensorboard`
+    writes RUN/tensorboard/ beside log.jsonl (train.monitor)."""
+    from .monitor import TensorBoardLog
     from .previews import save_preview
 
     run_dir = Path(run_dir)
@@ -524,6 +526,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         images = f"{c0.width}x{c0.height}" + (f" -> {c1.width}x{c1.height} (downscale {trainer.scene.downscale})"
                                              if trainer.scene.downscale > 1 else "")
         info = {"background": trainer.background_reason, "images": images, "priors": list(trainer.priors)}
+        if not tensorboard:
+            info["monitor"] = "TensorBoard off (--no-tensorboard)"
         if extended is not None:
             info["extended"] = (f"extended from {extended[0]} to {extended[1]} iterations at step {trainer.step_i}: the "
                                 f"schedules now run on {extended[1]} (the stage switch stays at step "
@@ -544,6 +548,9 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     last: dict[str, Any] = {}
     status = "done"
     progress = make_progress() if show_progress else None
+    tb = TensorBoardLog(run_dir, trainer.step_i, tensorboard)
+    if tb.note:
+        console.print(f"[yellow]note:[/] {tb.note}", highlight=False)
     with _Interrupt() as intr, (progress if progress is not None else _Null()):
         task = progress.add_task("fit", total=tc.iters, completed=trainer.step_i, status="") if progress else None
         log = open(run_dir / runs.LOG, "a")
@@ -567,6 +574,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
                     window = times[-tc.log_every:]
                     rec["s_it"] = float(np.mean(window))
                     log.write(json.dumps(rec) + "\n")
+                    tb.scalars(s, rec)
                     for w in health.update(s, rec, trainer):
                         warnings.append(w)
                         log.write(json.dumps({"step": s, "warning": w}) + "\n")
@@ -575,15 +583,18 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
                 if progress is not None:
                     progress.update(task, completed=s, status=f"stage {rec['stage']} loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.2f}")
                 if tc.preview_every > 0 and s % tc.preview_every == 0 and s < cfg.train.iters:
-                    save_preview(trainer, run_dir, preview_frame)
+                    save_preview(trainer, run_dir, preview_frame, tb)
                 if s % tc.ckpt_every == 0 and s < end:
+                    tb.flush()
                     save("running")
                 if intr.hit:
                     status = "interrupted"
                     break
         finally:
             log.close()
+            tb.flush()
     if status == "interrupted":
+        tb.close()
         save("interrupted")
         console.print(f"[yellow]interrupted at step {trainer.step_i}; checkpoint saved to {ckpt}[/]")
         raise KeyboardInterrupt
@@ -591,11 +602,14 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     spi = float(np.mean(times)) if times else 0.0
     if trainer.step_i < cfg.train.iters:
         save("stopped")
+        tb.close()
         return FitResult(run_dir, trainer.step_i, "stopped", wall, spi, None, last, warnings=warnings)
     save("evaluating")
     psnr = trainer.evaluate(tc.eval_views, tc.eval_width, progress=show_progress)
     if tc.preview_every > 0:
-        save_preview(trainer, run_dir, preview_frame)
+        save_preview(trainer, run_dir, preview_frame, tb)
+    tb.evaluation(trainer.step_i, psnr, trainer.last_eval.get("psnr_mask"))
+    tb.close()
     if not times and prev_info.get("s_per_it"):  # a finished run opened again: keep its own speed and time
         spi, wall = float(prev_info["s_per_it"]), float(prev_info.get("train_wall_s", wall))
         warnings = list(prev_info.get("warnings", [])) + warnings
