@@ -24,23 +24,30 @@ from neudon_core.progress import console
 
 IO_EXIT = 3  # an OSError: the input was fine, the file system refused (README: exit codes)
 
-app = typer.Typer(
-    name="neudon",
-    help="Posed photos to accurate meshes with an uncertainty-aware neural SDF (NeuDonatello).",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    add_completion=False,
-    rich_markup_mode=None,  # help strings are plain text: "[default: ...]" must not vanish as markup
-)
-bench_app = typer.Typer(help="Benchmarks: speed, memory and quality, measured as ratios in one run.", no_args_is_help=True,
-                        rich_markup_mode=None)
-app.add_typer(bench_app, name="bench")
-
 # Order fixes the order in `neudon --help`; any further module in commands/ is registered after these.
 _ORDER = ("prepare", "fit", "mesh", "evaluate", "demo")
-_found = sorted(m.name for m in pkgutil.iter_modules(commands.__path__))
-for _name in [n for n in _ORDER if n in _found] + [n for n in _found if n not in _ORDER]:
-    importlib.import_module(f"neudon_cli.commands.{_name}").register(app, bench_app)
+
+
+def build_app() -> typer.Typer:
+    """The Typer app; choices and help that come from registries (presets) are read now."""
+    app = typer.Typer(
+        name="neudon",
+        help="Posed photos to accurate meshes with an uncertainty-aware neural SDF (NeuDonatello).",
+        no_args_is_help=True,
+        pretty_exceptions_enable=False,
+        add_completion=False,
+        rich_markup_mode=None,  # help strings are plain text: "[default: ...]" must not vanish as markup
+    )
+    bench_app = typer.Typer(help="Benchmarks: speed, memory and quality, measured as ratios in one run.",
+                            no_args_is_help=True, rich_markup_mode=None)
+    app.add_typer(bench_app, name="bench")
+    found = sorted(m.name for m in pkgutil.iter_modules(commands.__path__))
+    for name in [n for n in _ORDER if n in found] + [n for n in found if n not in _ORDER]:
+        importlib.import_module(f"neudon_cli.commands.{name}").register(app, bench_app)
+    return app
+
+
+app = build_app()
 
 
 def main() -> None:

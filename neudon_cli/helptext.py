@@ -2,9 +2,19 @@
 
 from typing import Literal
 
-# tests/test_cli.py checks this names every preset of neudon_core.train.config.PRESETS
-PRESET_HELP = ("neudonatello (default: the paper's method), ambiguity (ours), baseline, n, na, position, "
-               "position+direction, volsdf, neus, neuralangelo, geo-neus, neuralwarp, monosdf (MonoSDF-Grid: uses the scene's depth maps as priors)")
+
+
+def preset_help() -> str:
+    """--preset's help, from the registry (neudon_core.presets: data only, no torch) as it is when the app is built."""
+    from neudon_core.presets import preset_help as registry_help
+
+    return "method variant (default neudonatello). " + registry_help()
+
+
+def preset_metavar() -> str:
+    from neudon_core.presets import preset_names
+
+    return "<" + "|".join(preset_names()) + ">"
 
 # Choices shown in --help as <a|b|c> and checked by typer (a Literal annotation: anything else is a usage
 # error, exit 2); tests/test_cli.py keeps them equal to the core's lists.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -35,11 +36,53 @@ def test_unknown_command_is_a_usage_error():
 
 
 def test_preset_help_names_every_preset():
-    from neudon_cli.helptext import PRESET_HELP
-    from neudon_core.train.config import PRESETS
+    from typer.testing import CliRunner
 
-    named = {p.split(" (")[0].strip() for p in PRESET_HELP.split(", ")}
-    assert named == set(PRESETS)
+    from neudon_cli.app import app
+    from neudon_core.presets import PRESETS
+
+    for cmd in ("fit", "demo"):
+        out = CliRunner().invoke(app, [cmd, "--help"], terminal_width=400).output
+        assert all(f"{name}:" in out and name in out.split("--preset", 1)[1].split("\n")[0] for name in PRESETS), out
+
+
+def test_a_preset_is_one_registry_entry(tiny_scene, tmp_path):
+    """Register a variant at runtime: the CLI built afterwards lists it, trains it and says so in run.json."""
+    from typer.testing import CliRunner
+
+    from conftest import TINY
+    from neudon_cli.app import build_app
+    from neudon_core import presets
+
+    v = presets.register_preset(presets.Variant("test-smooth", "baseline with a strong smoothness term",
+                                                {"loss.smooth": 0.05}, base="baseline"))
+    try:
+        app = build_app()
+        assert "test-smooth: baseline with a strong smoothness term" in CliRunner().invoke(
+            app, ["fit", "--help"], terminal_width=400).output
+        run = tmp_path / "run"
+        sets = sum((["--set", kv] for kv in TINY), [])
+        res = CliRunner().invoke(app, ["fit", str(tiny_scene), "-o", str(run), "--preset", v.name, "--profile", "cpu",
+                                       "--iters", "6", "--no-tensorboard", *sets])
+        assert res.exit_code == 0, res.output
+        info = json.loads((run / "run.json").read_text())
+        cfg = json.loads((run / "config.json").read_text())
+        assert info["preset"] == "test-smooth" and info["step"] == 6
+        assert cfg["loss"]["smooth"] == 0.05 and cfg["model"]["uncertainty"] is False  # its own value and its base's
+    finally:
+        presets.PRESETS.pop(v.name, None)
+
+
+def test_show_config_is_the_resolved_config(tiny_scene):
+    from typer.testing import CliRunner
+
+    from neudon_cli.app import app
+    from neudon_core.train import resolve_config
+
+    res = CliRunner().invoke(app, ["fit", str(tiny_scene), "--preset", "geo-neus", "--profile", "cpu",
+                                   "--set", "loss.ncc=0.2", "--show-config"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout) == resolve_config("geo-neus", "cpu", None, ["loss.ncc=0.2"]).to_dict()
 
 
 def test_help_keeps_bracketed_defaults():

@@ -11,7 +11,7 @@ from neudon_core.fields.encoding import HashGridConfig
 from neudon_core.fields.scale import ScaleNet
 from neudon_core.fields.uncertainty import UncertaintyNet
 
-SPEC = HashGridConfig(4, 2, 12, 8, 64, 1.0, 1e-4)
+SPEC = HashGridConfig(n_levels=4, n_features=2, log2_table=12, base_res=8, finest_res=64, init_scale=1e-4)
 
 
 def _shell_points(n=2000):

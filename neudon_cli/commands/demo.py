@@ -10,7 +10,7 @@ import typer
 from neudon_cli.helptext import ProfileName
 from rich.table import Table
 
-from neudon_cli.helptext import PRESET_HELP
+from neudon_cli.helptext import preset_help, preset_metavar
 from neudon_core.progress import console
 
 
@@ -21,7 +21,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         iters: Optional[int] = typer.Option(None, "--iters", help="training iterations [default: the profile's]"),
         profile: Optional[ProfileName] = typer.Option(None, "--profile",
                                               help="[default: paper on a GPU, else cpu]"),
-        preset: str = typer.Option("neudonatello", "--preset", help=PRESET_HELP),
+        preset: str = typer.Option("neudonatello", "--preset", metavar=preset_metavar(), help=preset_help()),
         res: int = typer.Option(512, "--res", help="mesh cells per axis over [-1, 1]^3"),
         views: Optional[int] = typer.Option(None, "--views", help="synthetic views (every 8th is held out) [default: 64]"),
         size: Optional[int] = typer.Option(None, "--size", help="image side in pixels [default: 160]"),

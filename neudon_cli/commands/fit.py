@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from neudon_cli.helptext import PRESET_HELP, ProfileName
+from neudon_cli.helptext import ProfileName, preset_help, preset_metavar
 from neudon_core.progress import console
 
 
@@ -17,7 +17,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     def fit_cmd(
         scene: Path = typer.Argument(..., help="scene folder (with scene.json)"),
         out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="run folder (default: runs/<scene>-<preset>)"),
-        preset: Optional[str] = typer.Option(None, "--preset", "-p", help=PRESET_HELP),
+        preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar=preset_metavar(), help=preset_help()),
         profile: Optional[ProfileName] = typer.Option(None, "--profile",
                                               help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
         iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it); with "
@@ -34,6 +34,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         priors: Optional[str] = typer.Option(None, "--priors", help="use the scene's depth maps as a prior: 'depth' "
                                              "(MonoSDF's scale-and-shift-invariant loss, weight 0.1); the run then "
                                              "says 'uses depth priors' and is not an RGB-only result"),
+        show_config: bool = typer.Option(False, "--show-config", help="print the resolved config (profile -> preset "
+                                         "-> --config -> --set; with --resume the run's) and exit without training"),
         tensorboard: bool = typer.Option(True, "--tensorboard/--no-tensorboard", help="write TensorBoard scalars and "
                                          "previews into RUN/tensorboard (watch with: tensorboard --logdir RUN)"),
     ) -> None:
@@ -66,6 +68,21 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             explicit, extend_to = False, iters  # --resume --iters N alone: lengthen the run (a finished one too)
         cfg = (resolve_config(preset or "neudonatello", profile, iters, list(set_), file_values, str(config))
                if (explicit or not resume) else None)
+        if show_config:
+            import json
+
+            from neudon_core.train.config import Config
+
+            if cfg is None:  # --resume alone: the run's own config
+                from neudon_core.errors import InputError
+                from neudon_core.runs import CONFIG
+
+                try:
+                    cfg = Config.from_dict(json.loads((run_dir / CONFIG).read_text()))
+                except (OSError, ValueError) as e:
+                    raise InputError(f"{run_dir / CONFIG}: cannot read the run's config ({type(e).__name__})") from None
+            print(json.dumps(cfg.to_dict(), indent=2))
+            return
 
         def header(c, step: int, dev: str, info: dict) -> None:
             console.print(f"[bold]fit[/] {scene} -> {run_dir}  preset [cyan]{c.preset}[/]  profile [cyan]{c.profile}[/]  "

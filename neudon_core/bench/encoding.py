@@ -63,7 +63,11 @@ class CaseResult:
 def grid_config(size: str):
     from neudon_core.fields.encoding import HashGridConfig
 
-    return HashGridConfig.paper() if size == "paper" else HashGridConfig.cpu()
+    if size == "paper":
+        return HashGridConfig.paper()
+    from neudon_core.train.config import resolve_config
+
+    return resolve_config("neudonatello", "cpu").grid  # the cpu profile's geometry grid (neudon_core.presets)
 
 
 def ray_points(n_points: int, device: torch.device, seed: int = 0) -> torch.Tensor:

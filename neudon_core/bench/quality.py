@@ -53,7 +53,7 @@ class QualityBenchConfig:
     cached_only: bool = False  # tables from the finished entries in OUT/results; run nothing
 
     def validate(self) -> None:
-        from ..train.config import PRESETS
+        from ..presets import PRESETS
 
         for s in self.scenes:
             if s not in SCENE_KINDS:

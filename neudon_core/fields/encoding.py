@@ -17,66 +17,17 @@ primes (1, 2654435761, 805459861) mod 2^log2_table. Interpolation is trilinear.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import torch
 from torch import Tensor, nn
 
 from neudon_core.errors import ConfigError
 from neudon_core.fields import hashgrid_cpu
+from neudon_core.fields.grid_spec import IMPLS, HashGridConfig
 from neudon_core.fields.hashgrid_sparse import interpolate
 
+__all__ = ["HashGrid", "HashGridConfig", "IMPLS", "PRIMES", "parameter_groups"]
+
 PRIMES = (1, 2654435761, 805459861)
-IMPLS = ("fast", "reference")
-
-
-@dataclass
-class HashGridConfig:
-    """Hash-grid hyper-parameters; level resolutions grow geometrically from `base_res` to `finest_res`."""
-
-    n_levels: int = 16
-    n_features: int = 8
-    log2_table: int = 19
-    base_res: int = 32
-    finest_res: int = 2048
-    bound: float = 1.0  # the grid covers [-bound, bound]^3; inputs outside are clamped (zero gradient there)
-    init_scale: float = 1e-4  # table init U(-init_scale, init_scale)
-
-    @classmethod
-    def paper(cls) -> "HashGridConfig":
-        """METHOD.md: 16 levels, base 2^5, finest 2^11, 8 features, 2^19 rows per level."""
-        return cls()
-
-    @classmethod
-    def cpu(cls) -> "HashGridConfig":
-        """The geometry grid of the cpu training profile (train.config._apply_cpu)."""
-        return cls(n_levels=8, n_features=4, log2_table=16, base_res=16, finest_res=256)
-
-    @classmethod
-    def proposal(cls, finest: int) -> "HashGridConfig":
-        """Proposal density fields (METHOD.md): 5 levels up to `finest` (64, 256), 2^17 rows, 2 features."""
-        return cls(n_levels=5, n_features=2, log2_table=17, base_res=16, finest_res=finest)
-
-    def growth(self) -> float:
-        if self.n_levels == 1:
-            return 1.0
-        return math.exp((math.log(self.finest_res) - math.log(self.base_res)) / (self.n_levels - 1))
-
-    def resolutions(self) -> list[int]:
-        """Cells per axis of each level (floor of base * growth^l; the last one is `finest_res`)."""
-        b = self.growth()
-        return [int(math.floor(self.base_res * b**lvl + 1e-6)) for lvl in range(self.n_levels)]
-
-    def validate(self) -> None:
-        if self.n_levels < 1 or self.n_features < 1:
-            raise ConfigError(f"hash grid: n_levels and n_features must be >= 1 (got {self.n_levels}, {self.n_features})")
-        if not 1 <= self.log2_table <= 30:
-            raise ConfigError(f"hash grid: log2_table must be in [1, 30] (got {self.log2_table})")
-        if self.base_res < 1 or self.finest_res < self.base_res:
-            raise ConfigError(f"hash grid: need 1 <= base_res <= finest_res (got {self.base_res}, {self.finest_res})")
-        if self.bound <= 0:
-            raise ConfigError(f"hash grid: bound must be > 0 (got {self.bound})")
 
 
 _INDEX_CHUNK = 4096  # points per chunk of the fast path's integer index maths

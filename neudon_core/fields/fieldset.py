@@ -39,7 +39,7 @@ class FieldSet(nn.Module):
     def __init__(self, cfg, n_images: int, scene_kind: str, camera_centers=None):
         super().__init__()
         g, m, p = cfg.grid, cfg.model, cfg.proposal
-        spec = HashGridConfig(g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res, 1.0, g.init_scale)
+        spec = g  # the run config's grid section is the geometry grid's config
         self.scene_kind = scene_kind
         indoor = scene_kind == "indoor"
         r = init_radius(m, camera_centers) if indoor else m.sphere_radius
@@ -59,12 +59,12 @@ class FieldSet(nn.Module):
             bg = "nerf++" if scene_kind == "outdoor" else "none"
         self.background: nn.Module | None = None
         if bg == "nerf++":
-            self.background = BackgroundField(HashGridConfig(m.bg_levels, 2, m.bg_log2_table, 16, m.bg_finest, 2.0, 1e-4),
+            self.background = BackgroundField(HashGridConfig(n_levels=m.bg_levels, n_features=2, log2_table=m.bg_log2_table, base_res=16, finest_res=m.bg_finest, init_scale=1e-4, bound=2.0),
                                               m.bg_hidden, grid_impl=g.impl)
         elif bg == "constant":
             self.background = ConstantBackground(tuple(cfg.render.bg_init) or (0.5, 0.5, 0.5))
         self.proposals = nn.ModuleList(
-            ProposalField(HashGridConfig(p.n_levels, 2, p.log2_table, 16, fin, 1.0, 1e-4), p.hidden, grid_impl=g.impl)
+            ProposalField(HashGridConfig(n_levels=p.n_levels, n_features=2, log2_table=p.log2_table, base_res=16, finest_res=fin, init_scale=1e-4), p.hidden, grid_impl=g.impl)
             for fin in p.finest) if p.enabled else nn.ModuleList()
 
         from ..train.schedules import var_cap

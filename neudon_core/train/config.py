@@ -1,8 +1,6 @@
-"""Training configuration: dataclasses, the two profiles and the presets (METHOD.md, one value each).
-
-`paper` profile = the paper's numbers (GPU). `cpu` profile = the same method, smaller and shorter, so the
-demo object trains in a quarter of an hour on 2 cores; what it changes and the measurements behind each
-change are in examples/cpu-profile.md.
+"""Training configuration: the dataclasses (METHOD.md, one value each), the one setter, and resolving
+profile -> preset -> config file -> --set into a validated Config. The profiles and presets themselves are
+data in `neudon_core.presets`.
 """
 
 from __future__ import annotations
@@ -13,30 +11,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .. import presets as registry
 from ..errors import ConfigError
+from ..fields.grid_spec import HashGridConfig as GridConfig  # one grid config: the run's `grid` section
+from ..presets import MONOSDF_DEPTH_SCALE, PRIOR_WEIGHTS, preset_names, profile_names
 
-PROFILES = ("paper", "cpu")
+PROFILES = profile_names()  # the built-in ones; registry.PROFILES / PRESETS hold what is registered now
+PRESETS = preset_names()
+
 BACKGROUNDS = ("auto", "none", "constant", "nerf++")
 # keys older runs' config.json may hold; they no longer do anything (read, then dropped)
 RETIRED_KEYS = ("schedule.s_end", "schedule.s_anneal_frac")
-PRESETS = ("neudonatello", "ambiguity", "baseline", "n", "na", "position", "position+direction", "volsdf", "neus",
-           "neuralangelo", "monosdf", "geo-neus", "neuralwarp")
 PRIORS = ("depth", "normal")  # what `fit --priors` can read from a scene (loss.depth / loss.normal)
-PRIOR_WEIGHTS = {"depth": 0.1, "normal": 0.05}  # MonoSDF's lambda_2 and lambda_3
-MONOSDF_DEPTH_SCALE = 50.0  # MonoSDF's code multiplies the depth targets by 50 (+0.5) before the alignment
-
-
-@dataclass
-class GridConfig:
-    """Geometry hash grid (METHOD.md: Encoding)."""
-
-    n_levels: int = 16
-    n_features: int = 8
-    log2_table: int = 19
-    base_res: int = 32
-    finest_res: int = 2048
-    init_scale: float = 1e-4
-    impl: str = "fast"  # "fast" (sparse table gradient + lazy AdamW rows) or "reference" (dense, for tests)
 
 
 @dataclass
@@ -213,96 +199,9 @@ class Config:
 
 # ---- profiles and presets ------------------------------------------------------------------------
 
-def _apply_cpu(cfg: Config) -> None:
-    g = cfg.grid
-    g.n_levels, g.n_features, g.log2_table, g.base_res, g.finest_res = 8, 4, 16, 16, 256
-    g.impl = "fast"  # measured on 2 cores: 0.78 vs 1.15 s/it (stage 1) for the dense-gradient reference
-    m = cfg.model
-    m.geo_hidden = m.z_dim = m.unc_hidden = m.color_hidden = 64
-    m.color_layers = 2
-    m.appearance_dim = 8
-    m.bg_levels, m.bg_log2_table, m.bg_finest, m.bg_hidden = 6, 14, 128, 32
-    m.scale_floor = 4e-3  # half the final-sample spacing near the surface (examples/cpu-profile.md)
-    p = cfg.proposal
-    p.samples, p.finest, p.n_final, p.log2_table = (64, 32), (64, 128), 32, 14
-    s = cfg.schedule
-    s.lr, s.decay, s.exp_final, s.warmup_frac = 1e-2, "exp", 0.05, 0.02
-    s.s_bound_ends = (0.01, 8e-3)
-    t = cfg.train
-    t.iters, t.num_step_max, t.num_step_min, t.num_taps = 3500, 0.02, 1.0 / (4 * 256), 4
-    t.ckpt_every, t.preview_every, t.log_every = 500, 700, 25
-    t.max_side = 512  # 2 cores visit each pixel of a 12 MP capture about never; see Scene.downscaled
-    t.chunk = 2048
-    cfg.loss.smooth_points = 1024
-    cfg.loss.bias_ramp_frac = 0.1
-    cfg.loss.bias_kinds = ("object", "outdoor")
-
-
-def _apply_preset(cfg: Config, preset: str) -> None:
-    m, l, r, s, t = cfg.model, cfg.loss, cfg.render, cfg.schedule, cfg.train
-    if preset == "neudonatello":
-        return
-    if preset == "ambiguity":  # neudonatello + our sensitivity-driven variance target (losses.ambiguity)
-        l.ambiguity = 0.01
-        return
-    if preset in ("position", "position+direction"):
-        m.scale_conditioning = preset
-    elif preset == "baseline":  # NeuRodin-like: exactly the uncertainty modules removed
-        m.uncertainty = False
-        l.adaptive = False
-        m.scale_conditioning = "position"
-    elif preset == "n":
-        l.adaptive = False
-        m.scale_conditioning = "position"
-    elif preset == "na":
-        m.scale_conditioning = "position"
-    elif preset == "monosdf":  # MonoSDF-Grid in our framework: VolSDF density, hash grid, depth (+ normal) priors
-        m.uncertainty = False
-        l.adaptive = False
-        m.scale_conditioning = "global"
-        s.s_learned = True
-        t.stage_switch = 1.0
-        r.density_stage1 = "volsdf"
-        t.grad_stage1 = "analytic"
-        l.bias = 0.0
-        l.lipschitz = 0.0
-        l.eikonal = 0.1  # MonoSDF's lambda_1
-        l.depth = PRIOR_WEIGHTS["depth"]
-        l.depth_align = "image"
-        l.depth_target_scale = MONOSDF_DEPTH_SCALE
-        t.batch_images = 8
-    elif preset in ("geo-neus", "neuralwarp"):  # built on NeuS / VolSDF, RGB only, plus their multi-view terms
-        _apply_preset(cfg, "neus" if preset == "geo-neus" else "volsdf")
-        if preset == "geo-neus":
-            l.points, l.ncc = 1.0, 0.1  # SDF on the SfM points (sdfstudio's multiplier 1.0) and NCC (our weight:
-            # 0.5 made the icl fit diverge when the term came on; examples/benchmarks.md)
-        else:
-            l.warp = 0.1  # our weight; NeuralWarp fine-tunes a trained VolSDF, here the term starts at mv_start
-        return
-    elif preset in ("volsdf", "neus", "neuralangelo"):
-        m.uncertainty = False
-        l.adaptive = False
-        m.scale_conditioning = "global"
-        s.s_learned = True
-        t.stage_switch = 1.0
-        l.bias = 0.0
-        l.smooth = 0.0
-        l.lipschitz = 0.0
-        if preset == "volsdf":
-            r.density_stage1 = "volsdf"
-            t.grad_stage1 = "analytic"
-        elif preset == "neus":
-            r.density_stage1 = "neus"
-            t.grad_stage1 = "analytic"
-            s.s_start = 0.05  # NeuS: 1/s = inv_s starts at 20... as a scale, 0.05
-        else:
-            r.density_stage1 = "neus"
-            t.grad_stage1 = "numerical"
-            t.num_step_mode = "voxel"
-            s.coarse_to_fine = True
-            l.curvature = 5e-4
-    else:
-        raise ConfigError(f"unknown preset {preset!r} (expected one of {', '.join(PRESETS)})")
+def _apply_variant(cfg: Config, items: list[tuple[str, Any]], source: str) -> None:
+    for key, value in items:
+        _set(cfg, key, value, source=source)
 
 
 def prior_overrides(text: str) -> list[str]:
@@ -355,14 +254,13 @@ def resolve_config(preset: str = "neudonatello", profile: str | None = None, ite
                    file_name: str = "--config") -> Config:
     """Preset + profile + a config file's values + --iters + `--set key=value` overrides -> a validated Config."""
     profile = profile or default_profile()
-    if profile not in PROFILES:
-        raise ConfigError(f"unknown profile {profile!r} (expected one of {', '.join(PROFILES)})")
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r} (expected one of {', '.join(PRESETS)})")
+    if profile not in registry.PROFILES:
+        raise ConfigError(f"unknown profile {profile!r} (expected one of {', '.join(registry.PROFILES)})")
+    if preset not in registry.PRESETS:
+        raise ConfigError(f"unknown preset {preset!r} (expected one of {', '.join(registry.PRESETS)})")
     cfg = Config(preset=preset, profile=profile)
-    if profile == "cpu":
-        _apply_cpu(cfg)
-    _apply_preset(cfg, preset)
+    _apply_variant(cfg, list(registry.PROFILES[profile].values.items()), f"profile {profile}")
+    _apply_variant(cfg, registry.preset_values(preset), f"preset {preset}")
     for key, value in _flatten(dict(file_values or {})).items():
         if key in ("preset", "profile") or key in RETIRED_KEYS:
             continue

@@ -87,10 +87,7 @@ def bias_weight(cfg, step: int, kind: str) -> float:
 
 def grid_growth(cfg) -> float:
     """Resolution ratio between consecutive levels of the geometry grid (the grid's own formula)."""
-    from neudon_core.fields.encoding import HashGridConfig
-
-    g = cfg.grid
-    return HashGridConfig(n_levels=g.n_levels, base_res=g.base_res, finest_res=g.finest_res).growth()
+    return cfg.grid.growth()
 
 
 def curvature_weight(cfg, step: int) -> float:
