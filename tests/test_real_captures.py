@@ -136,7 +136,7 @@ def test_unmasked_object_keeps_the_variance_bounded(unmasked, tmp_path):
 
     res = fit(unmasked, tmp_path / "run", resolve_config("neudonatello", "cpu", 40, TINY + ["render.background=none"]),
               show_progress=False)
-    recs = [json.loads(l) for l in (res.run_dir / "log.jsonl").read_text().splitlines()]
+    recs = [json.loads(line) for line in (res.run_dir / "log.jsonl").read_text().splitlines()]
     vals = [(r["var_mean"], r["var_cap"]) for r in recs if "var_mean" in r]
     assert vals and all(np.isfinite(v) and v <= c for v, c in vals)
     assert max(v for v, _ in vals) < 0.1

@@ -85,7 +85,7 @@ def triangulate_posed(root: Path, frames: Sequence[Frame], max_side: int = MAX_S
         pa, pb = xa[m[:, 0]], xb[m[:, 1]]
         F = _fundamental(a, b)
         ha, hb = np.c_[pa, np.ones(len(pa))], np.c_[pb, np.ones(len(pb))]
-        la, lb = ha @ F.T, hb @ F  # epipolar lines in b and in a
+        la = ha @ F.T  # epipolar lines of the points of a, in b
         d = np.abs((hb * la).sum(1)) / np.maximum(np.hypot(la[:, 0], la[:, 1]), 1e-12)
         keep = d < MAX_EPIPOLAR_PX
         if keep.sum() < 8:
