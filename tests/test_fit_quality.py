@@ -34,7 +34,7 @@ def test_cpu_profile_fits_the_synthetic_object(tmp_path):
 def test_cpu_profile_fits_the_unmasked_object(tmp_path):
     """Issue 15, acceptance 1: the demo object without masks, the default fit (no --set): >= 28 dB held out,
     F1@0.01 >= 0.95, within 15 minutes on 2 cores."""
-    from neudon_core.demo.pipeline import fit_mesh_eval
+    from neudon_core.pipeline import fit_mesh_eval
 
     t0 = time.perf_counter()
     scene = tmp_path / "scene"

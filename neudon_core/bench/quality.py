@@ -1,7 +1,7 @@
 """`neudon bench quality`: the ablation ladder and the seed baselines on the built-in scenes, plus the N_mc sweep.
 
 Every entry (scene, preset, N_mc) is fit -> mesh -> eval with the same shared code as `neudon demo`
-(`demo.pipeline.fit_mesh_eval`). Each finished entry is cached as OUT/results/KEY.json together with the
+(`pipeline.fit_mesh_eval`). Each finished entry is cached as OUT/results/KEY.json together with the
 settings that produced it, so a crash or Ctrl-C loses at most the entry in flight (whose fit resumes from
 its checkpoint); changing a setting re-runs only the entries it affects.
 """
@@ -207,7 +207,7 @@ def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
 
 def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, Any]:
     """One entry, from its cache when the settings match; otherwise fit (resuming) -> mesh -> eval."""
-    from ..demo.pipeline import fit_mesh_eval
+    from ..pipeline import fit_mesh_eval
 
     out = Path(cfg.out)
     tcfg = entry_config(cfg, e)
@@ -226,7 +226,7 @@ def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, A
             shutil.rmtree(run_dir)  # a stale run of other settings: its checkpoint cannot be resumed
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "bench-signature.json", sig)
-    from ..demo.config import THRESHOLDS
+    from ..pipeline import THRESHOLDS
     from ..train.config import used_priors
 
     world = world_thresholds(e.scene, scene_dir)

@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..pipeline import THRESHOLDS  # noqa: F401  (normalised units; re-exported for the demo report)
 
-THRESHOLDS = (0.005, 0.01)  # normalised units (object inside the unit sphere)
 MARKER = "demo.json"  # written first into DIR: lets --force tell a demo folder from anything else
 
 

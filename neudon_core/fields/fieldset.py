@@ -36,7 +36,9 @@ def init_radius(m, camera_centers) -> float:
 
 
 class FieldSet(nn.Module):
-    def __init__(self, cfg, n_images: int, scene_kind: str, camera_centers=None):
+    def __init__(self, cfg, n_images: int, scene_kind: str, camera_centers=None, final_var_cap: float = 0.0):
+        """`final_var_cap`: the bound on beta_f^2 at the end of the run (train.schedules.var_cap), used where no
+        step's cap is given (meshes); 0 = unbounded."""
         super().__init__()
         g, m, p = cfg.grid, cfg.model, cfg.proposal
         spec = g  # the run config's grid section is the geometry grid's config
@@ -66,10 +68,7 @@ class FieldSet(nn.Module):
         self.proposals = nn.ModuleList(
             ProposalField(HashGridConfig(n_levels=p.n_levels, n_features=2, log2_table=p.log2_table, base_res=16, finest_res=fin, init_scale=1e-4), p.hidden, grid_impl=g.impl)
             for fin in p.finest) if p.enabled else nn.ModuleList()
-
-        from ..train.schedules import var_cap
-
-        self.final_var_cap = var_cap(cfg, cfg.train.iters)
+        self.final_var_cap = float(final_var_cap)
 
     def variance(self, x: torch.Tensor, feats: torch.Tensor, cap: float | None = None) -> torch.Tensor | None:
         """beta_f^2, bounded by `cap` (default: the cap at the end of the run, for meshes)."""

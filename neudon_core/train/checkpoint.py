@@ -116,6 +116,7 @@ def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     from ..device import pick_device
     from ..fields.fieldset import FieldSet
     from ..scene.model import Scene
+    from .schedules import var_cap
 
     run_dir = check_run(run_dir)
     dev = pick_device(None if device is None else str(device))
@@ -129,7 +130,7 @@ def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     scene = Scene.load(info["scene"], check_files=False)
     ck = load_checkpoint(checkpoint_path(run_dir), dev)
     n_train = len(scene.split_indices("train"))
-    fields = FieldSet(cfg, n_train, scene.kind).to(dev)
+    fields = FieldSet(cfg, n_train, scene.kind, final_var_cap=var_cap(cfg, cfg.train.iters)).to(dev)
     try:
         fields.load_state_dict(ck["fields"])
     except RuntimeError as e:

@@ -78,7 +78,8 @@ class Trainer:
 
             self.multiview = MultiViewTerms(cfg, scene, self.data, device)
         centers = scene.normalization.to_normalized(scene.camera_centers())
-        self.fields = FieldSet(cfg, len(self.data.indices), scene.kind, centers).to(device)
+        self.fields = FieldSet(cfg, len(self.data.indices), scene.kind, centers,
+                               final_var_cap=S.var_cap(cfg, cfg.train.iters)).to(device)
         f = self.fields
         fg = [*f.geometry.parameters(), *f.color.parameters(), *f.scale.parameters()]
         if f.uncertainty is not None:
