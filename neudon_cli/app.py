@@ -41,6 +41,19 @@ def build_app() -> typer.Typer:
     bench_app = typer.Typer(help="Benchmarks: speed, memory and quality, measured as ratios in one run.",
                             no_args_is_help=True, rich_markup_mode=None)
     app.add_typer(bench_app, name="bench")
+
+    def _version(value: bool) -> None:
+        if value:
+            from neudon_core import __version__
+
+            print(f"neudon {__version__}")
+            raise typer.Exit(0)
+
+    @app.callback()
+    def _top(version: bool = typer.Option(False, "--version", help="print neudon's version and exit",
+                                          is_eager=True, callback=_version)) -> None:
+        pass
+
     found = sorted(m.name for m in pkgutil.iter_modules(commands.__path__))
     for name in [n for n in _ORDER if n in found] + [n for n in found if n not in _ORDER]:
         importlib.import_module(f"neudon_cli.commands.{name}").register(app, bench_app)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -16,7 +15,8 @@ from rich.progress import (
 )
 from rich.text import Text
 
-console = Console(stderr=True)
+console = Console(stderr=True)  # progress, notes, warnings, errors
+results = Console()  # result tables: stdout, so `neudon eval RUN > metrics.txt` keeps them
 
 
 class SecondsPerItColumn(ProgressColumn):

@@ -105,3 +105,28 @@ def test_cli_choices_match_the_core_and_are_listed_in_help(tmp_path):
     assert "<object|indoor|outdoor>" in r.stdout and "<incremental|global>" in r.stdout
     r = run_cli("prepare", str(tmp_path), "-o", str(tmp_path / "s"), "--kind", "kitchen")
     assert r.returncode == 2 and "kitchen" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_version_and_eval_choices(tiny_scene, tmp_path):
+    from conftest import TINY
+
+    p = subprocess.run([sys.executable, "-m", "neudon_cli.app", "--version"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.startswith("neudon ")
+    sets = [a for kv in TINY if not kv.startswith("train.eval_views") for a in ("--set", kv)]
+    run = tmp_path / "every"
+    p = subprocess.run([sys.executable, "-m", "neudon_cli.app", "fit", str(tiny_scene), "-o", str(run), "--profile",
+                        "cpu", "--iters", "20", "--eval", "every:10", *sets, "--set", "train.eval_views=1"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    recs = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in recs if "psnr_test" in r] == [10]  # step 20 is the end: rendered once, in run.json
+    assert json.loads((run / "run.json").read_text())["psnr_test"] is not None
+    assert "held-out PSNR" in p.stdout  # the result table goes to stdout, progress to stderr
+    p = subprocess.run([sys.executable, "-m", "neudon_cli.app", "fit", str(tiny_scene), "-o", str(tmp_path / "none"),
+                        "--profile", "cpu", "--iters", "5", "--eval", "none", *sets],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and json.loads((tmp_path / "none" / "run.json").read_text()).get("psnr_test") is None
+    p = subprocess.run([sys.executable, "-m", "neudon_cli.app", "fit", str(tiny_scene), "-o", str(tmp_path / "bad"),
+                        "--eval", "sometimes"], capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == 2 and len(lines) == 1 and "--eval" in lines[0], p.stderr

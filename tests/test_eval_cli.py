@@ -119,7 +119,8 @@ def test_cli_run_writes_everything(tmp_path, neudon):
     assert {"ause", "mae", "oracle"} <= set(doc["sparsification"])
     for f in ("prf.png", "precision.ply", "recall.ply", "sparsification.png"):
         assert (out / f).is_file(), f
-    assert "F1 @ 0.01" in r.stderr and "AUSE" in r.stderr
+    assert "F1 @ 0.01" in r.stdout and "AUSE" in r.stdout  # result tables on stdout (eval ... > metrics.txt)
+    assert "F1 @ 0.01" not in r.stderr
 
 
 def test_cli_mesh_file_default_threshold(tmp_path, neudon):

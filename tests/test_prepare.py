@@ -105,9 +105,10 @@ def test_matcher_choice():
 
 def test_from_colmap_cli_summary(tmp_path, monkeypatch, capsys):
     src = shared_data("figurine_colmap")
-    code, err = run_cli(["prepare", "--from", "colmap", src, "-o", tmp_path / "s", "--test-every", "5"], monkeypatch, capsys)
-    assert code == 0, err
-    assert "normalisation" in err and "23 (18 / 5)" in err
+    code, out = run_cli(["prepare", "--from", "colmap", src, "-o", tmp_path / "s", "--test-every", "5"], monkeypatch, capsys,
+                        stdout=True)
+    assert code == 0, out
+    assert "normalisation" in out and "23 (18 / 5)" in out  # the summary table is a result: stdout
     from neudon_core.scene import Scene
 
     assert len(Scene.load(tmp_path / "s").split_indices("test")) == 5

@@ -43,8 +43,8 @@ def write_images(folder: Path, n: int, w: int = 48, h: int = 32, ext: str = ".pn
     return paths
 
 
-def run_cli(args: list[str], monkeypatch, capsys) -> tuple[int, str]:
-    """Run `neudon ARGS` in-process; returns (exit code, stderr)."""
+def run_cli(args: list[str], monkeypatch, capsys, stdout: bool = False) -> tuple[int, str]:
+    """Run `neudon ARGS` in-process; returns (exit code, stderr), or (exit code, stdout) for result tables."""
     from neudon_cli.app import main
 
     monkeypatch.setattr(sys, "argv", ["neudon", *map(str, args)])
@@ -53,4 +53,5 @@ def run_cli(args: list[str], monkeypatch, capsys) -> tuple[int, str]:
         main()
     except SystemExit as e:
         code = int(e.code or 0)
-    return code, capsys.readouterr().err
+    out = capsys.readouterr()
+    return code, out.out if stdout else out.err

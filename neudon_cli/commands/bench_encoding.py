@@ -10,7 +10,7 @@ from rich.table import Table
 from neudon_core.atomic import write_json
 from neudon_core.bench.encoding import SIZES, EncodingBenchConfig, cases, run_bench
 from neudon_core.errors import ConfigError
-from neudon_core.progress import console, make_progress
+from neudon_core.progress import console, results, make_progress
 
 
 def _ints(text: str, what: str) -> tuple[int, ...]:
@@ -60,7 +60,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 c["size"], str(c["points"]), c["impl"], f"{c['forward_s']:.3f}", f"{c['backward_s']:.3f}",
                 f"{c['step_s']:.3f}", f"{c['total_s']:.3f}", f"{c['peak_mb']:.0f}", speed,
             )
-        console.print(table)
+        results.print(table)
         if any(c["impl"] == "floor" for c in result["cases"]):
             console.print("floor: the bare memory traffic of the batch (gather, scatter, touched rows) with nothing "
                           "computed; 'max' is the most any implementation could gain over the reference here.")

@@ -12,7 +12,7 @@ import typer
 from neudon_cli.helptext import ProfileName
 
 from neudon_core.bench.quality import DEFAULT_PRESETS
-from neudon_core.progress import console
+from neudon_core.progress import console, results
 
 
 def _csv(s: str) -> tuple[str, ...]:
@@ -59,7 +59,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         command = "neudon " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         report = run_quality_bench(cfg, command=command)
         for t in rich_tables(report):
-            console.print(t)
+            results.print(t)
         for c in report["comparison"]:
             f = c["f1@0.01"]
             if f["delta"] is not None:

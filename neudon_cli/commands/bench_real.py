@@ -11,7 +11,7 @@ import typer
 
 from neudon_cli.helptext import ProfileName
 
-from neudon_core.progress import console
+from neudon_core.progress import console, results
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
@@ -38,13 +38,13 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         cfg = RealBenchConfig(captures=tuple(p.strip() for p in captures.split(",") if p.strip()), data=data, out=out,
                               preset=preset, profile=profile, iters=iters, res=res, overrides=list(set_),
                               pictures=pictures, device=device, cached_only=cached)
-        results = run_real_bench(cfg)
-        console.print(rich_table(results))
+        entries = run_real_bench(cfg)
+        results.print(rich_table(entries))
         if markdown is not None:
             from neudon_core.report.markdown import replace_section
 
             cmd = "neudon " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-            replace_section(markdown, MD_SECTION, "## Real captures (`neudon bench real`)\n\n" + markdown_section(results, cmd))
+            replace_section(markdown, MD_SECTION, "## Real captures (`neudon bench real`)\n\n" + markdown_section(entries, cmd))
             console.print(f"wrote the table into {markdown}")
 
 

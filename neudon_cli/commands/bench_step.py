@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from neudon_core.progress import console
+from neudon_core.progress import console, results
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
@@ -39,7 +39,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         for r in res["rows"]:
             t.add_row(r["profile"], r["preset"], r["device"], str(r["rays"]), f"{r['s_it_stage1']:.3f}",
                       f"{r['s_it_stage2']:.3f}", f"{r['s_it']:.3f}", f"{r['peak_mem_mb']:.0f}")
-        console.print(t)
+        results.print(t)
         for k, v in res["ratios"].items():
             console.print(f"overhead {k}: [bold]{v:.2f}x[/] (paper: 0.14 / 0.11 = 1.27x)")
         write_json(json_out, res)

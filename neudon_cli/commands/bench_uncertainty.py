@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from neudon_core.progress import console
+from neudon_core.progress import console, results
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
@@ -27,5 +27,5 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         with console.status("uncertainty diagnostics (mesh error, held-out renders)"):
             report = run_uncertainty_bench(UncertaintyBenchConfig(run=run, views=views, width=width, out=out))
         for t in rich_tables(report):
-            console.print(t)
+            results.print(t)
         console.print(f"wrote {Path(report['out']) / 'uncertainty.json'} and {len(report['views'])} picture(s)")

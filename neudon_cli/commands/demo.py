@@ -11,7 +11,7 @@ from neudon_cli.helptext import ProfileName
 from rich.table import Table
 
 from neudon_cli.helptext import preset_help, preset_metavar
-from neudon_core.progress import console
+from neudon_core.progress import results
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
@@ -49,7 +49,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         t.add_row("AUSE", _f(m.get("ause")))
         t.add_row("PSNR (held-out)", _f(m.get("psnr"), 2))
         t.add_row("wall time", " / ".join(f"{k} {v:.0f}s" for k, v in r.timings.items()))
-        console.print(t)
+        results.print(t)
 
 
 def _f(v, d: int = 4) -> str:

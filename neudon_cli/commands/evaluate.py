@@ -11,7 +11,7 @@ import typer
 
 from neudon_core import runs
 from neudon_core.errors import InputError
-from neudon_core.progress import console
+from neudon_core.progress import console, results
 
 
 class Protocol(str, Enum):
@@ -121,11 +121,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         title = f"neudon eval - {protocol.value}"
         if "frame" in ev.metrics.info:
             title += f" ({ev.metrics.info['frame']} frame)"
-        console.print(report.metrics_table(ev.metrics, title))
+        results.print(report.metrics_table(ev.metrics, title))
         if protocol is Protocol.tnt:
             console.print(f"alignment: scale {ev.metrics.info['scale']:.5g}, trajectory inliers {ev.metrics.info['trajectory_inliers']:.0%}")
         if ev.sparsification is not None:
-            console.print(report.sparsification_table(ev.sparsification))
+            results.print(report.sparsification_table(ev.sparsification))
         console.print(f"written: {', '.join(str(p) for p in written.values())}", highlight=False, soft_wrap=True)
 
     @bench.command("eval", help="Cost of the metrics: open3d KD-tree vs scipy cKDTree nearest neighbours, by point count.")
@@ -137,5 +137,5 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from neudon_core.evaluate.bench import bench_table, run_bench
 
         rows = run_bench(sizes, repeats, out)
-        console.print(bench_table(rows))
+        results.print(bench_table(rows))
         console.print(f"written: {out}")

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from neudon_cli.helptext import ProfileName, preset_help, preset_metavar
-from neudon_core.progress import console
+from neudon_core.progress import console, results
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
@@ -34,6 +34,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         priors: Optional[str] = typer.Option(None, "--priors", help="use the scene's depth maps as a prior: 'depth' "
                                              "(MonoSDF's scale-and-shift-invariant loss, weight 0.1); the run then "
                                              "says 'uses depth priors' and is not an RGB-only result"),
+        eval_: Optional[str] = typer.Option(None, "--eval", metavar="<none|end|every:N>", help="held-out views: "
+                                            "'end' renders them once after training (the default), 'none' skips "
+                                            "that, 'every:N' also every N steps (log.jsonl and TensorBoard)"),
         show_config: bool = typer.Option(False, "--show-config", help="print the resolved config (profile -> preset "
                                          "-> --config -> --set; with --resume the run's) and exit without training"),
         tensorboard: bool = typer.Option(True, "--tensorboard/--no-tensorboard", help="write TensorBoard scalars and "
@@ -48,6 +51,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
                 raise ConfigError(f"--downscale must be a positive integer, got {downscale}")
             set_ = [*set_, f"train.downscale={downscale}"]
+        if eval_ is not None:
+            from neudon_core.train.config import eval_overrides
+
+            set_ = [*eval_overrides(eval_), *set_]
         if priors is not None:
             from neudon_core.train.config import prior_overrides
 
@@ -115,6 +122,6 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         last = res.last.get("psnr")
         t.add_row(str(run_dir), str(res.step), f"{res.s_per_it:.3f}", f"{res.wall_s:.0f} s", psnr,
                   "-" if last is None else f"{last:.2f} dB")
-        console.print(t)
+        results.print(t)
         for w in res.warnings:
             console.print(f"[yellow]warning:[/] {w}", highlight=False)

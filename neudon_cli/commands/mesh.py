@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from neudon_core.progress import console
+from neudon_core.progress import console, results
 
 
 def _summary(title: str, rows: list[tuple[str, str]]) -> Table:
@@ -70,7 +70,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         out, result = mesh_run(run, output=output, device=device, keep_hidden=keep_hidden, force=force,
                                target_faces=target_faces, textured=textured, texture_size=texture_size, **opts)
         s = result.stats
-        console.print(
+        results.print(
             _summary(
                 f"mesh {s['res']}^3 -> {out}",
                 [
@@ -134,7 +134,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             t.add_row(f"{cfg.compare_res}^3 narrow vs dense mesh", f"Chamfer {ag['chamfer_voxels']:.2e} vox, max {ag['max_voxels']:.2e} vox", f"faces {ag['faces_narrow']:,} vs {ag['faces_dense']:,}")
         if "fit" in rep:
             t.add_row("stand-in fit", f"{rep['fit']['fit_steps']} steps, L1 {rep['fit']['fit_l1']:.4f}", "")
-        console.print(t)
+        results.print(t)
         if json_out is not None:
             write_json(json_out, rep)
             console.print(f"report: {json_out}")

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from neudon_cli.helptext import BgModelName, FormatName, KindName
-from neudon_core.progress import console
+from neudon_core.progress import results
 
 
 def _summary(scene, rep=None) -> Table:
@@ -127,7 +127,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                              masks=not no_masks, bg_model=bg_model, center=_triple(center, "--center"), radius=radius)
         if from_ is not None:
             scene = read_scene(from_, path, output, opts, force=force)
-            console.print(_summary(scene))
+            results.print(_summary(scene))
             return
         from neudon_core.scene.prepare import SfmConfig, prepare
 
@@ -136,4 +136,4 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             camera_model=camera_model.upper(), mapper=mapper, masks=sfm_masks,
         )
         scene, rep = prepare(path, output, cfg, opts, force=force)
-        console.print(_summary(scene, rep))
+        results.print(_summary(scene, rep))

@@ -163,6 +163,7 @@ class TrainConfig:
     preview_width: int = 128
     eval_views: int = 3  # held-out views rendered for the final PSNR (0 = skip)
     eval_width: int = 0  # 0: full size
+    eval_every: int = 0  # > 0: also render the held-out views every this many steps (log.jsonl, TensorBoard)
     nan_patience: int = 5
     downscale: int = 0  # train (and evaluate) on images shrunk by this factor; 0: the smallest keeping max_side
     max_side: int = 0  # with downscale 0: longest image side in pixels (0 = full size)
@@ -214,6 +215,18 @@ def prior_overrides(text: str) -> list[str]:
     if "depth" in names:
         out += ["train.batch_images=8", f"loss.depth_target_scale={MONOSDF_DEPTH_SCALE}"]  # the per-image scale-and-shift fit needs rays of few images
     return out
+
+
+def eval_overrides(text: str) -> list[str]:
+    """`fit --eval none|end|every:N` -> --set items (train.eval_views / train.eval_every)."""
+    t = str(text).strip().lower().replace(" ", ":")
+    if t == "end":
+        return []
+    if t == "none":
+        return ["train.eval_views=0"]
+    if t.startswith("every:") and t[6:].isdigit() and int(t[6:]) > 0:
+        return [f"train.eval_every={int(t[6:])}"]
+    raise ConfigError(f"--eval {text!r}: expected none, end or every:N (N > 0 steps)")
 
 
 def used_priors(cfg: "Config") -> tuple[str, ...]:
@@ -323,8 +336,8 @@ def validate_config(cfg: Config) -> None:
     for k in ("ckpt_every", "log_every"):
         if getattr(cfg.train, k) <= 0:
             raise ConfigError(f"train.{k} must be a positive number of steps")
-    if cfg.train.preview_every < 0 or cfg.train.eval_views < 0:
-        raise ConfigError("train.preview_every and train.eval_views must be >= 0 (0: none)")
+    if cfg.train.preview_every < 0 or cfg.train.eval_views < 0 or cfg.train.eval_every < 0:
+        raise ConfigError("train.preview_every, train.eval_views and train.eval_every must be >= 0 (0: none)")
     if not 0.0 <= cfg.train.mask_rays <= 1.0:
         raise ConfigError("train.mask_rays must be in [0, 1] (share of rays drawn inside the masks)")
     if cfg.train.downscale < 0 or cfg.train.max_side < 0:

@@ -585,6 +585,12 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
                     progress.update(task, completed=s, status=f"stage {rec['stage']} loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.2f}")
                 if tc.preview_every > 0 and s % tc.preview_every == 0 and s < cfg.train.iters:
                     save_preview(trainer, run_dir, preview_frame, tb)
+                if tc.eval_every > 0 and s % tc.eval_every == 0 and s < cfg.train.iters:
+                    p_test = trainer.evaluate(tc.eval_views, tc.eval_width)  # keeps the RNG state: resume stays exact
+                    if p_test is not None:
+                        log.write(json.dumps({"step": s, "psnr_test": p_test, **(
+                            {"psnr_test_mask": trainer.last_eval["psnr_mask"]} if "psnr_mask" in trainer.last_eval else {})}) + "\n")
+                        tb.evaluation(s, p_test, trainer.last_eval.get("psnr_mask"))
                 if s % tc.ckpt_every == 0 and s < end:
                     tb.flush()
                     save("running")
