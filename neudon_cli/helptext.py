@@ -8,7 +8,7 @@ def preset_help() -> str:
     """--preset's help, from the registry (neudon_core.presets: data only, no torch) as it is when the app is built."""
     from neudon_core.presets import preset_help as registry_help
 
-    return "method variant (default neudonatello). " + registry_help()
+    return "method variant. " + registry_help()
 
 
 def preset_metavar() -> str:

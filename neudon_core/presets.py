@@ -83,7 +83,7 @@ _SEED = {"model.uncertainty": False, "loss.adaptive": False, "model.scale_condit
          "schedule.s_learned": True, "train.stage_switch": 1.0, "loss.bias": 0.0, "loss.smooth": 0.0,
          "loss.lipschitz": 0.0}  # a single-stage seed system with a learned global scale
 
-register_preset(Variant("neudonatello", "the paper's method (default)"))
+register_preset(Variant("neudonatello", "the paper's method"))
 register_preset(Variant("ambiguity", "ours: neudonatello + a variance target from how little the colour "
                         "pins the surface", {"loss.ambiguity": 0.01}))
 register_preset(Variant("baseline", "NeuRodin-like: the uncertainty modules removed", _NO_UNCERTAINTY))

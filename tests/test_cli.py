@@ -130,3 +130,40 @@ def test_version_and_eval_choices(tiny_scene, tmp_path):
                         "--eval", "sometimes"], capture_output=True, text=True, timeout=120)
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 2 and len(lines) == 1 and "--eval" in lines[0], p.stderr
+
+
+def test_every_option_shows_its_default_and_choices():
+    """Walk the whole app: each option that takes a value says its default (or is required), and an option with
+    fixed choices lists them."""
+    import typer
+    from typer.core import TyperOption
+
+    from neudon_cli.app import app
+
+    def walk(c, path):
+        if hasattr(c, "commands"):
+            for name, sub in c.commands.items():
+                yield from walk(sub, [*path, name])
+        else:
+            yield path, c
+
+    missing, no_choices = [], []
+    for path, c in walk(typer.main.get_command(app), []):
+        ctx = c.make_context(" ".join(path) or "neudon", ["--help"], resilient_parsing=True)
+        for p in c.params:
+            if not isinstance(p, TyperOption) or p.name == "help" or p.hidden:
+                continue
+            opts, text = p.get_help_record(ctx)
+            single_flag = p.is_flag and not p.secondary_opts
+            if not single_flag and not p.required and "[default:" not in text:
+                missing.append(f"{' '.join(path)} {opts}")
+            from typing import Literal, get_args, get_origin
+
+            ann = p.type_descriptor.annotation
+            if get_origin(ann) is not Literal:  # Optional[Literal[...]]
+                ann = next((a for a in get_args(ann) if get_origin(a) is Literal), ann)
+            choices = get_args(ann) if get_origin(ann) is Literal else getattr(p.type_descriptor.annotation, "__members__", None)
+            if choices and not all(str(ch) in opts for ch in choices):
+                no_choices.append(f"{' '.join(path)} {opts}")
+    assert not missing, missing
+    assert not no_choices, no_choices

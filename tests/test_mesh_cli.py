@@ -125,6 +125,7 @@ def test_help_lists_the_mesh_options():
 def test_mesh_output_is_a_ply_and_foreign_files_are_not_overwritten(tmp_path, neudon):
     run = make_run(tmp_path)
     assert ".ply" in one_line_error(neudon("mesh", run, "--res", "16", "-o", tmp_path / "notes.txt"))
+    assert ".ply" in one_line_error(neudon("mesh", run, "--res", "16", "-o", tmp_path / "points.xyz"))
     (tmp_path / "theirs.ply").write_bytes(b"ply\nformat ascii 1.0\ncomment from elsewhere\nend_header\n")
     msg = one_line_error(neudon("mesh", run, "--res", "16", "-o", tmp_path / "theirs.ply"))
     assert "not written by neudon mesh" in msg and "--force" in msg
@@ -136,18 +137,26 @@ def test_mesh_exports_by_suffix_and_decimates(tmp_path, monkeypatch, neudon):
     run = make_run(tmp_path)
     assert neudon("mesh", run, "--res", "45", "--block", "16")[0] == 0
     ply = trimesh.load(run / "mesh.ply", process=False)
+    import open3d as o3d
+
+    assert len(o3d.io.read_triangle_mesh(str(run / "mesh.ply")).triangles) == len(ply.faces)
     for ext in ("obj", "glb", "off", "stl"):
         out = tmp_path / f"m.{ext}"
         assert neudon("mesh", run, "--res", "45", "--block", "16", "-o", out)[0] == 0
         m = trimesh.load(out, force="mesh", process=False)
         assert len(m.faces) == len(ply.faces)
+        if ext == "obj":  # open3d reads it too, with the same counts
+            import open3d as o3d
+
+            om = o3d.io.read_triangle_mesh(str(out))
+            assert len(om.triangles) == len(ply.faces) and len(om.vertices) == len(ply.vertices)
         u = np.unique(np.round(m.vertices, 4), axis=0)  # STL stores three vertices per face
         assert len(u) == len(ply.vertices) and np.abs(u - np.unique(np.round(ply.vertices, 4), axis=0)).max() < 2e-4
     assert neudon("mesh", run, "--res", "45", "--block", "16", "-o", tmp_path / "m.obj")[0] == 0  # ours: replaced
-    code, err = neudon("mesh", run, "--res", "45", "--block", "16", "--target-faces", "500", "-o", tmp_path / "small.ply")
+    code, err = neudon("mesh", run, "--res", "45", "--block", "16", "--simplify", "500", "-o", tmp_path / "small.ply")
     assert code == 0, err
     small = trimesh.load(tmp_path / "small.ply", process=False)
-    assert 0 < len(small.faces) <= 520 and "sdf_variance" in small.metadata["_ply_raw"]["vertex"]["data"].dtype.names
+    assert abs(len(small.faces) - 500) <= 5 and "sdf_variance" in small.metadata["_ply_raw"]["vertex"]["data"].dtype.names
     r = np.linalg.norm(small.vertices - _Scene.normalization.center, axis=1)
     assert np.abs(r - 1.2).max() < 0.05  # still the sphere
 

@@ -34,12 +34,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         iters: Optional[int] = typer.Option(None, "--iters", help="iterations per entry [default: the profile's]"),
         profile: ProfileName = typer.Option("cpu", "--profile"),
         res: int = typer.Option(512, "--res", help="mesh cells per axis"),
-        views: Optional[int] = typer.Option(None, "--views"),
-        size: Optional[int] = typer.Option(None, "--size"),
+        views: Optional[int] = typer.Option(None, "--views", show_default="the scene's own"),
+        size: Optional[int] = typer.Option(None, "--size", show_default="the scene's own"),
         seed: int = typer.Option(0, "--seed"),
-        device: Optional[str] = typer.Option(None, "--device"),
-        set_: List[str] = typer.Option([], "--set", help="config override for every entry (key=value)"),
-        markdown: Optional[Path] = typer.Option(None, "--markdown", help="also write the tables into this markdown file "
+        device: Optional[str] = typer.Option(None, "--device", show_default='auto'),
+        set_: List[str] = typer.Option([], "--set", show_default='none', help="config override for every entry (key=value)"),
+        markdown: Optional[Path] = typer.Option(None, "--markdown", show_default='none', help="also write the tables into this markdown file "
                                                 "(section replaced in place, e.g. examples/benchmarks.md)"),
         cached: bool = typer.Option(False, "--cached", help="run nothing: tables from the entries already finished in "
                                     "OUT/results (the others listed as not run)"),

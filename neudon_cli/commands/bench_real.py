@@ -26,12 +26,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         profile: ProfileName = typer.Option("cpu", "--profile"),
         iters: Optional[int] = typer.Option(None, "--iters", help="iterations per capture [default: the profile's]"),
         res: int = typer.Option(384, "--res", help="mesh cells per axis"),
-        set_: List[str] = typer.Option([], "--set", help="config override for every capture (key=value)"),
-        pictures: Optional[Path] = typer.Option(None, "--pictures", help="also copy the pictures here (e.g. examples/real)"),
-        markdown: Optional[Path] = typer.Option(None, "--markdown", help="write the table into this markdown file "
+        set_: List[str] = typer.Option([], "--set", show_default='none', help="config override for every capture (key=value)"),
+        pictures: Optional[Path] = typer.Option(None, "--pictures", show_default='none', help="also copy the pictures here (e.g. examples/real)"),
+        markdown: Optional[Path] = typer.Option(None, "--markdown", show_default='none', help="write the table into this markdown file "
                                                 "(section replaced in place, e.g. examples/benchmarks.md)"),
         cached: bool = typer.Option(False, "--cached", help="run nothing: the table from finished entries"),
-        device: Optional[str] = typer.Option(None, "--device"),
+        device: Optional[str] = typer.Option(None, "--device", show_default='auto'),
     ) -> None:
         from neudon_core.bench.real import MD_SECTION, RealBenchConfig, markdown_section, rich_table, run_real_bench
 

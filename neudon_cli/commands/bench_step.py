@@ -14,12 +14,12 @@ from neudon_core.progress import console, results
 def register(app: typer.Typer, bench: typer.Typer) -> None:
     @bench.command("step", help="Seconds per training iteration and peak memory per preset and profile.")
     def bench_step_cmd(
-        scene: Optional[Path] = typer.Option(None, "--scene", help="scene folder (default: a small built-in object)"),
+        scene: Optional[Path] = typer.Option(None, "--scene", show_default="a small built-in object", help="scene folder"),
         presets: str = typer.Option("baseline,neudonatello", "--presets"),
         profiles: str = typer.Option("cpu,paper", "--profiles"),
         steps: int = typer.Option(10, "--steps", help="timed steps per stage (after 2 warm-up steps)"),
-        set_: List[str] = typer.Option([], "--set", help="config override for every row, e.g. train.rays=256"),
-        device: Optional[str] = typer.Option(None, "--device"),
+        set_: List[str] = typer.Option([], "--set", show_default='none', help="config override for every row, e.g. train.rays=256"),
+        device: Optional[str] = typer.Option(None, "--device", show_default='auto'),
         json_out: Path = typer.Option(Path("bench_step.json"), "--json", help="where the JSON result goes"),
         workdir: Path = typer.Option(Path("runs/bench"), "--workdir", help="folder for the built-in scene"),
     ) -> None:

@@ -30,7 +30,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         no_masks: bool = typer.Option(False, "--no-masks", help="the object without masks (as most real captures come)"),
         device: str = typer.Option("auto", "--device", help="auto, cpu or cuda"),
         force: bool = typer.Option(False, "--force", help="overwrite an earlier demo in DIR"),
-        overrides: Optional[List[str]] = typer.Option(None, "--set", help="trainer config key=value (repeatable)"),
+        overrides: Optional[List[str]] = typer.Option(None, "--set", show_default='none', help="trainer config key=value (repeatable)"),
     ) -> None:
         from neudon_core.demo import DemoConfig, run_demo
 

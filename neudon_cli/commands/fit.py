@@ -16,26 +16,26 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("fit", help="Train the uncertainty-aware neural SDF on a scene folder (both stages in one run).")
     def fit_cmd(
         scene: Path = typer.Argument(..., help="scene folder (with scene.json)"),
-        out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", help="run folder (default: runs/<scene>-<preset>)"),
-        preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar=preset_metavar(), help=preset_help()),
-        profile: Optional[ProfileName] = typer.Option(None, "--profile",
-                                              help="paper (GPU) or cpu; default: paper with CUDA, else cpu"),
-        iters: Optional[int] = typer.Option(None, "--iters", "-n", help="iterations (schedules scale with it); with "
+        out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", show_default="runs/<scene>-<preset>", help="run folder"),
+        preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar=preset_metavar(), show_default="neudonatello", help=preset_help()),
+        profile: Optional[ProfileName] = typer.Option(None, "--profile", show_default="paper with CUDA, else cpu",
+                                              help="paper (GPU) or cpu"),
+        iters: Optional[int] = typer.Option(None, "--iters", "-n", show_default="the profile's (cpu 3500, paper 300000)", help="iterations (schedules scale with it); with "
                                             "--resume alone: lengthen the run, a finished one too"),
-        set_: List[str] = typer.Option([], "--set", help="config override key=value, repeatable (e.g. loss.nll=0.02)"),
+        set_: List[str] = typer.Option([], "--set", show_default='none', help="config override key=value, repeatable (e.g. loss.nll=0.02)"),
         resume: bool = typer.Option(False, "--resume", help="continue the run in --out exactly where it stopped"),
-        stop_at: Optional[int] = typer.Option(None, "--stop-at", help="stop after this step with a checkpoint"),
-        device: Optional[str] = typer.Option(None, "--device", help="cuda, cpu or auto"),
-        config: Optional[Path] = typer.Option(None, "--config", help="a config file (a run's config.json, or YAML / JSON "
+        stop_at: Optional[int] = typer.Option(None, "--stop-at", show_default='none: to the end', help="stop after this step with a checkpoint"),
+        device: Optional[str] = typer.Option(None, "--device", show_default='auto: cuda when present', help="cuda, cpu or auto"),
+        config: Optional[Path] = typer.Option(None, "--config", show_default='none', help="a config file (a run's config.json, or YAML / JSON "
                                               "with nested or dotted keys); --preset, --profile, --iters and --set "
                                               "override it"),
-        downscale: Optional[int] = typer.Option(None, "--downscale", help="train on images shrunk by this integer "
+        downscale: Optional[int] = typer.Option(None, "--downscale", show_default='the profile: cpu keeps the long side <= 512 px', help="train on images shrunk by this integer "
                                                 "factor (= --set train.downscale=N; the cpu profile picks one itself)"),
-        priors: Optional[str] = typer.Option(None, "--priors", help="use the scene's depth maps as a prior: 'depth' "
+        priors: Optional[str] = typer.Option(None, "--priors", show_default='none: RGB only', help="use the scene's depth maps as a prior: 'depth' "
                                              "(MonoSDF's scale-and-shift-invariant loss, weight 0.1); the run then "
                                              "says 'uses depth priors' and is not an RGB-only result"),
-        eval_: Optional[str] = typer.Option(None, "--eval", metavar="<none|end|every:N>", help="held-out views: "
-                                            "'end' renders them once after training (the default), 'none' skips "
+        eval_: Optional[str] = typer.Option(None, "--eval", metavar="<none|end|every:N>", show_default="end", help="held-out views: "
+                                            "'end' renders them once after training, 'none' skips "
                                             "that, 'every:N' also every N steps (log.jsonl and TensorBoard)"),
         show_config: bool = typer.Option(False, "--show-config", help="print the resolved config (profile -> preset "
                                          "-> --config -> --set; with --resume the run's) and exit without training"),

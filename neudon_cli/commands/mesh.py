@@ -39,7 +39,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         output: Optional[Path] = typer.Option(None, "-o", "--output", help="output .ply (with SDF variance), .obj, .glb, .off or "
                                               ".stl, by suffix [default: RUN/mesh.ply]"),
         force: bool = typer.Option(False, "--force", help="overwrite an output file that neudon mesh did not write"),
-        target_faces: int = typer.Option(0, "--target-faces", help="decimate to about this many faces (quadric edge "
+        target_faces: int = typer.Option(0, "--target-faces", "--simplify", help="decimate to about this many faces (quadric edge "
                                          "collapse; colours and variance are read again at the kept vertices) [default: "
                                          "0, no decimation]"),
         textured: bool = typer.Option(False, "--textured", help="bake the colour field into a UV texture (xatlas); "
@@ -91,7 +91,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
     @bench.command("mesh", help="Narrow-band meshing: time + peak RSS at --res, and speed-up vs dense at --compare-res.")
     def bench_mesh_cmd(
-        run: Optional[Path] = typer.Option(None, "--run", help="a trained run (implies --field run)"),
+        run: Optional[Path] = typer.Option(None, "--run", show_default='none: --field', help="a trained run (implies --field run)"),
         field: str = typer.Option("neural", "--field", help="neural (stand-in fitted to spot.ply) | sphere | torus | box | run"),
         res: str = typer.Option("2048", "--res", metavar="INT"),
         compare_res: str = typer.Option("512", "--compare-res", metavar="INT"),
@@ -99,7 +99,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         margin: float = typer.Option(2.0, "--margin"),
         fit_seconds: float = typer.Option(90.0, "--fit-seconds", help="fitting budget of the neural stand-in"),
         device: str = typer.Option("auto", "--device"),
-        json_out: Optional[Path] = typer.Option(None, "--json", help="write the full report here"),
+        json_out: Optional[Path] = typer.Option(None, "--json", show_default='none', help="write the full report here"),
     ) -> None:
         from neudon_core.atomic import write_json
         from neudon_core.bench.mesh import MeshBenchConfig, run_mesh_bench

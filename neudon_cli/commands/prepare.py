@@ -84,12 +84,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         path: Path = typer.Argument(..., help="Image folder (SfM), or the dataset with --from."),
         output: Path = typer.Option(..., "-o", "--output", help="Scene folder to write."),
         from_: Optional[FormatName] = typer.Option(
-            None, "--from", help="Read an existing format instead of running SfM: colmap, "
+            None, "--from", show_default='none: structure from motion on the images', help="Read an existing format instead of running SfM: colmap, "
             "transforms (instant-ngp / nerfstudio), blender, dtu (NeuS / IDR), scannetpp, tnt."
         ),
-        kind: Optional[KindName] = typer.Option(None, "--kind", help="Scene kind (default per format)."),
+        kind: Optional[KindName] = typer.Option(None, "--kind", show_default="per format (SfM: object)", help="Scene kind."),
         test_every: int = typer.Option(8, "--test-every", help="Hold out every N-th frame as a test view (0 = none)."),
-        images: Optional[Path] = typer.Option(None, "--images", help="Image folder when not where the format expects it."),
+        images: Optional[Path] = typer.Option(None, "--images", show_default="the format's own image folder", help="Image folder when not where the format expects it."),
         background: Literal["white", "black"] = typer.Option("white", "--background",
                                        help="Composite RGBA images on white or black."),
         max_image_size: int = typer.Option(1200, "--max-image-size", help="SfM: longest side for SIFT (pixels)."),
@@ -101,19 +101,19 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                          "phones and wide lenses; the images are undistorted to PINHOLE after)."),
         mapper: Literal["incremental", "global"] = typer.Option("incremental", "--mapper",
                                    help="SfM: incremental, or global (GLOMAP, faster on large sets)."),
-        sfm_masks: Optional[Path] = typer.Option(None, "--sfm-masks", help="SfM: folder of <image name>.png masks; "
+        sfm_masks: Optional[Path] = typer.Option(None, "--sfm-masks", show_default='none', help="SfM: folder of <image name>.png masks; "
                                                  "features only where the mask is nonzero (people, sky, the rig)."),
         min_registered: float = typer.Option(0.5, "--min-registered", help="SfM: least share of images to register."),
         no_masks: bool = typer.Option(False, "--no-masks", help="Drop the source's masks (RGBA alpha or mask files): "
                                       "train as an unmasked capture."),
-        center: Optional[str] = typer.Option(None, "--center", help="Region of interest centre x,y,z in the input's world "
-                                             "units (default: estimated; see the summary's normalisation)."),
-        radius: Optional[float] = typer.Option(None, "--radius", help="Region of interest radius in world units (objects: "
+        center: Optional[str] = typer.Option(None, "--center", show_default="estimated (the summary says how)",
+                                             help="Region of interest centre x,y,z in the input's world units."),
+        radius: Optional[float] = typer.Option(None, "--radius", show_default='fitted to the sparse points', help="Region of interest radius in world units (objects: "
                                                "the sphere the SDF lives in; indoor: half the box side)."),
         force: bool = typer.Option(False, "--force", help="Replace a scene already in the output folder (a folder "
                                    "holding anything else is never written into)."),
-        bg_model: Optional[BgModelName] = typer.Option(None, "--bg-model",
-                                               help="Record the background model for fit (default: fit decides from the scene)."),
+        bg_model: Optional[BgModelName] = typer.Option(None, "--bg-model", show_default="fit decides from the scene",
+                                               help="Record the background model for fit."),
     ) -> None:
         """Make a scene folder (images/, masks/, scene.json) from photos or from an existing dataset."""
         from neudon_core.scene.readers import ReaderOptions, read_scene
