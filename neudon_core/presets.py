@@ -108,6 +108,8 @@ register_preset(Variant("monosdf", "MonoSDF-Grid: uses the scene's depth maps as
     "loss.depth": PRIOR_WEIGHTS["depth"], "loss.depth_align": "image", "loss.depth_target_scale": MONOSDF_DEPTH_SCALE,
     "train.batch_images": 8,  # the per-image scale-and-shift fit needs many rays of few images
 }))
+register_preset(Variant("monosdf-zero", "ours: monosdf with the depth prior on the SDF's zero crossing, not on the "
+                        "rendered (weights' mean) depth", {"loss.depth_at": "crossing"}, base="monosdf"))
 register_preset(Variant("geo-neus", "Geo-NeuS: NeuS + SDF at the sparse points + patch NCC", {
     "loss.points": 1.0,  # sdfstudio's multiplier
     "loss.ncc": 0.1,  # ours: 0.5 made the icl fit diverge when the term came on (examples/benchmarks.md)

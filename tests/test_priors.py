@@ -187,3 +187,39 @@ def test_cached_bench_entries_survive_a_new_config_key_at_its_default():
     assert not same_train_config(old, prior)  # the key is on now: the old entry did not have it
     old["loss"]["rgb"] = 2.0
     assert not same_train_config(old, new)
+
+
+def test_depth_at_the_zero_crossing_is_unbiased_where_the_rendered_mean_is_not():
+    """A plane at t = 1 under a VolSDF density of scale 0.05: the weights' mean lies about a third of a scale
+    behind it (most opacity builds up inside the solid), so a depth prior on the mean places the zero level
+    off the truth by as much; the crossing is the plane itself."""
+    import torch
+
+    from neudon_core.train.multiview import surface_crossing
+
+    t = torch.linspace(0.0, 2.0, 65)[None]
+    f = 1.0 - t
+    beta = 0.05
+    cdf = torch.where(-f <= 0, 0.5 * torch.exp(-f / beta), 1 - 0.5 * torch.exp(f / beta))  # Laplace CDF of -f
+    sigma = cdf / beta
+    alpha = 1 - torch.exp(-sigma[:, :-1] * (t[:, 1:] - t[:, :-1]))
+    trans = torch.cumprod(torch.cat([torch.ones(1, 1), 1 - alpha[:, :-1]], 1), 1)
+    w = trans * alpha
+    mean = float((w * t[:, :-1]).sum() / w.sum())
+    cross, has = surface_crossing(f, t)
+    assert bool(has[0]) and abs(float(cross[0]) - 1.0) < 1e-4
+    assert 1.01 < mean < 1.03  # the bias the crossing removes: 0.35 x the density scale
+
+
+def test_fit_with_depth_at_the_crossing_logs_the_term(tmp_path):
+    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.train import fit
+
+    generate_scene(tmp_path / "s", "object", n_views=6, width=32, height=32, spp=1, progress=False)
+    cfg = resolve_config("monosdf", "cpu", iters=4, overrides=["loss.depth_at=crossing", "train.eval_views=0",
+                                                               "train.rays=128"])
+    fit(tmp_path / "s", tmp_path / "run", cfg, show_progress=False)
+    logs = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert any(np.isfinite(rec.get("depth", np.nan)) for rec in logs)
+    with pytest.raises(ConfigError):
+        resolve_config("monosdf", "cpu", overrides=["loss.depth_at=median"])

@@ -100,6 +100,7 @@ class LossConfig:
     depth_align: str = "image"  # image: scale-and-shift-invariant per image (MonoSDF) | none: metric depth
     depth_target_scale: float = 1.0  # MonoSDF's code: targets x 50 + 0.5 before the fit (sets the strength;
     # fit --priors depth and preset monosdf use 50)
+    depth_at: str = "mean"  # mean: the rendered (expected) depth, as MonoSDF | crossing: the SDF's zero crossing
     normal: float = 0.0  # normal prior weight (fit --priors normal; MonoSDF 0.05): the scene's normal maps
     points: float = 0.0  # Geo-NeuS: mean |f| at the scene's sparse SfM points (train.multiview)
     points_batch: int = 1024
@@ -319,6 +320,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.rgb_region must be auto, all or mask")
     if cfg.loss.mask_kind not in ("sdf", "opacity"):
         raise ConfigError("loss.mask_kind must be sdf or opacity")
+    if cfg.loss.depth_at not in ("mean", "crossing"):
+        raise ConfigError("loss.depth_at must be mean (the rendered depth) or crossing (the SDF's zero crossing)")
     if cfg.loss.depth_align not in ("image", "none"):
         raise ConfigError("loss.depth_align must be image (scale-and-shift per image) or none (metric depth)")
     if cfg.loss.depth < 0 or cfg.loss.normal < 0 or cfg.train.batch_images < 0 or cfg.loss.depth_target_scale <= 0:

@@ -173,9 +173,15 @@ class Trainer:
             parts["curvature"] = (S.curvature_weight(cfg, step), L.curvature(out["laplacian"]))
         if lc.depth > 0 and "depth" in batch:
             ok = batch["depth"] > 0
+            dist = out["depth"]
+            if lc.depth_at == "crossing":  # the zero level itself, not the weights' mean in front of it
+                from .multiview import surface_crossing
+
+                dist, has = surface_crossing(out["f"].reshape(out["weights"].shape), out["mids"])
+                ok = ok & has
             if ok.sum() >= 3:
                 ids = batch["image_ids"][ok]
-                z = out["depth"][ok] * batch["depth_cos"][ok]  # rendered distance along the ray -> z-depth
+                z = dist[ok] * batch["depth_cos"][ok]  # distance along the ray -> z-depth
                 parts["depth"] = (lc.depth, L.depth_prior(z, batch["depth"][ok], ids, len(self.data.indices),
                                                           lc.depth_align, lc.depth_target_scale))
         if self.multiview is not None:
