@@ -69,6 +69,19 @@ def main() -> None:
     except NeudonError as e:
         console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
         sys.exit(e.exit_code)
+    except MemoryError:
+        console.print("[bold red]error:[/] out of memory; lower what this command holds at once (fit: --downscale, "
+                      "--set train.rays=... / train.chunk=...; mesh: --res or --block)", highlight=False, soft_wrap=True)
+        sys.exit(2)
+    except RuntimeError as e:
+        msg = str(e).lower()
+        if type(e).__name__ != "OutOfMemoryError" and "out of memory" not in msg and "can't allocate memory" not in msg:
+            raise
+        where = "GPU memory" if "cuda" in msg or type(e).__name__ == "OutOfMemoryError" else "memory"
+        console.print(f"[bold red]error:[/] out of {where}; lower what this command holds at once (fit: "
+                      "--set train.rays=... / train.chunk=... or --downscale; mesh: --block or --res), or use "
+                      "--device cpu", highlight=False, soft_wrap=True)
+        sys.exit(2)
     except OSError as e:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         what = e.strerror or str(e) if where else str(e)

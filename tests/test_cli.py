@@ -167,3 +167,24 @@ def test_every_option_shows_its_default_and_choices():
                 no_choices.append(f"{' '.join(path)} {opts}")
     assert not missing, missing
     assert not no_choices, no_choices
+
+
+@pytest.mark.parametrize("exc", ["cuda", "host"])
+def test_out_of_memory_is_one_line(tmp_path, monkeypatch, capsys, exc):
+    """A CUDA OOM (torch.cuda.OutOfMemoryError, a RuntimeError) or a host MemoryError: one line, exit 2."""
+    import torch
+
+    import neudon_core.mesh.runs as mesh_runs
+    from neudon_cli.app import main
+
+    def boom(*a, **k):
+        raise (torch.cuda.OutOfMemoryError("CUDA out of memory. Tried to allocate 20.00 GiB") if exc == "cuda"
+               else MemoryError())
+
+    monkeypatch.setattr(mesh_runs, "mesh_run", boom)
+    monkeypatch.setattr(sys, "argv", ["neudon", "mesh", str(tmp_path), "-o", str(tmp_path / "m.ply")])
+    with pytest.raises(SystemExit) as e:
+        main()
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert e.value.code == 2 and len(lines) == 1 and "out of" in lines[0] and "Traceback" not in err, err
