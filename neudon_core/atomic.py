@@ -138,3 +138,31 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def check_free_space(target: str | os.PathLike, need_bytes: int, what: str = "this file") -> None:
+    """Refuse a write the disk cannot hold before it starts (ENOSPC naming the target), so minutes of work
+    end in a clear line rather than a half-written temp file; a 5 % margin covers headers and estimates."""
+    import errno
+    import shutil
+
+    folder = Path(target).parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return  # cannot tell: the write itself will say
+    need = int(need_bytes * 1.05)
+    if need > free:
+        raise OSError(errno.ENOSPC, f"{what} needs about {_size(need)} and the disk has {_size(free)} free; "
+                      "free some space or write elsewhere (-o)", str(target))
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
+

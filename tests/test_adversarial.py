@@ -339,3 +339,38 @@ def test_one_picture_in_two_formats_is_refused(tmp_path, monkeypatch, capsys):
     transforms(data, names=["a.png", "a.jpg", "b.png", "c.png"])
     msg = one_line(run_cli(["prepare", "--from", "transforms", data, "-o", tmp_path / "s"], monkeypatch, capsys))
     assert "a.png and a.jpg" in msg and "two formats" in msg
+
+
+def test_mesh_refuses_a_write_the_disk_cannot_hold(tmp_path, monkeypatch, capsys):
+    """Free space is probed after marching cubes and before the write: one line naming the mesh, exit 3, the
+    old file untouched."""
+    import shutil
+    import sys
+    from collections import namedtuple
+
+    import neudon_core.mesh.runs as runs
+    from neudon_cli.app import main
+    from neudon_core.mesh.analytic import SphereSDF
+    from neudon_core.scene.model import Normalization
+
+    class _Scene:
+        kind, frames = "object", []
+        normalization = Normalization(center=np.zeros(3), scale=1.0)
+
+    monkeypatch.setattr(runs, "load_run_field", lambda run_dir, device: (SphereSDF(0.6, device=device), _Scene()))
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "run.json").write_text('{"status": "done"}')
+    (run / "checkpoints" / "last.pt").write_bytes(b"x")
+    out = tmp_path / "m.ply"
+    out.write_bytes(b"ply\ncomment neudon mesh old\nend_header\n")
+    real = shutil.disk_usage
+    Usage = namedtuple("Usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(*real(p)[:2], 1000))
+    monkeypatch.setattr(sys, "argv", ["neudon", "mesh", str(run), "--res", "32", "--block", "16", "-o", str(out)])
+    with pytest.raises(SystemExit) as e:
+        main()
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("error")]  # (the progress bars above it)
+    assert e.value.code == 3 and len(lines) == 1 and str(out) in lines[0] and "KiB" in lines[0], err
+    assert "Traceback" not in err and out.read_bytes() == b"ply\ncomment neudon mesh old\nend_header\n"

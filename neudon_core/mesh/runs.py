@@ -7,6 +7,7 @@ from typing import Any
 
 import torch
 
+from ..atomic import check_free_space
 from ..errors import InputError
 from ..runs import check_run
 
@@ -61,6 +62,14 @@ def _check_writable(folder: Path) -> None:
     fd, probe = tempfile.mkstemp(prefix=".neudon-write-probe-", dir=folder)
     os.close(fd)
     os.unlink(probe)
+
+
+def mesh_file_bytes(ext: str, n_vertices: int, n_faces: int, textured: bool = False, texture_size: int = 0) -> int:
+    """About how many bytes a mesh file takes: binary PLY exact but for its header (xyz float32, rgb, variance;
+    a count byte and three int32 a face); text formats at their usual digits; a texture as raw RGB."""
+    per_v, per_f = {".ply": (19, 13), ".glb": (20, 12), ".stl": (0, 150), ".off": (30, 25), ".obj": (45, 30)}.get(ext, (45, 30))
+    extra = 3 * texture_size * texture_size + 24 * n_faces if textured else 0  # texture + uv per corner
+    return 1024 + per_v * n_vertices + per_f * n_faces + extra
 
 
 def world_variance(variance, scale: float):
@@ -119,6 +128,8 @@ def mesh_run(
         result.colors, result.variance = vertex_attributes(field, result.vertices, progress=progress, **want)
         result.stats["vertices"], result.stats["faces"] = int(len(result.vertices)), int(len(result.faces))
     comment = f"neudon mesh of {run_dir.name}, world frame"
+    check_free_space(out, mesh_file_bytes(out.suffix.lower(), len(world), len(result.faces), textured,
+                                          texture_size), "the mesh")
     if textured:
         from .texture import bake_texture, write_textured
 
