@@ -179,6 +179,20 @@ def test_health_check_names_a_flat_psnr_and_its_cause(unmasked):
     assert not sum((good.update(st, _rec(st, 12 + 10 * st / 400)) for st in range(25, 400, 25)), [])
 
 
+def test_health_check_after_a_resume_measures_from_the_run_start(unmasked):
+    """A healthy fit resumed late (PSNR 12 -> 22 dB before, flat near 22 after): the seeded history keeps it
+    quiet; without the history the flat stretch alone would read as 'not working'."""
+    s = Scene.load(unmasked)
+    cfg = resolve_config("neudonatello", "cpu", 1000)
+    before = [_rec(st, 12 + 10 * st / 500) for st in range(25, 525, 25)]
+    after = [(st, _rec(st, 22.0 - 0.001 * st)) for st in range(525, 800, 25)]
+    seeded = HealthCheck(cfg, s, HealthConfig(min_step=100))
+    seeded.seed(before)
+    assert not sum((seeded.update(st, r) for st, r in after), [])
+    fresh = HealthCheck(cfg, s, HealthConfig(min_step=100))
+    assert any("not working" in w for w in sum((fresh.update(st, r) for st, r in after), []))
+
+
 def test_health_check_variance_opacity_and_cameras(unmasked):
     s = Scene.load(unmasked)
     cfg = resolve_config("neudonatello", "cpu", 1000, ["render.background=none"])

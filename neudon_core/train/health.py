@@ -50,6 +50,13 @@ class HealthCheck:
                     "summary), or this is a room / open scene (try --kind indoor or outdoor)")
         return "wrong scene kind or region of interest (see `neudon prepare`'s summary), or cameras inside the solid"
 
+    def seed(self, records: list[dict]) -> None:
+        """A resumed run: the PSNR history of the steps already logged, so "it was X dB at the start" means the
+        run's start, not the resume's (a resume at step 1301 of lego said so at step 1500 of a healthy fit)."""
+        for r in records:
+            if isinstance(r.get("step"), int) and isinstance(r.get("psnr"), (int, float)) and np.isfinite(r["psnr"]):
+                self._psnr.append((int(r["step"]), float(r["psnr"])))
+
     def update(self, step: int, rec: dict, trainer=None) -> list[str]:
         """-> new warnings (each problem once)."""
         out: list[str] = []

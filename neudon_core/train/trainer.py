@@ -548,6 +548,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
                              if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")
         on_start(cfg, trainer.step_i, str(dev), info)
     health = HealthCheck(cfg, scene)
+    if trainer.step_i > 0:
+        health.seed(_log_records(run_dir))
     warnings: list[str] = []
     t0 = time.perf_counter()
     start_step = trainer.step_i
@@ -630,6 +632,20 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
                 train_wall_s=wall, steps_this_session=trainer.step_i - start_step, warnings=warnings,
                 **({"psnr_test_mask": trainer.last_eval["psnr_mask"]} if "psnr_mask" in trainer.last_eval else {}))
     return FitResult(run_dir, trainer.step_i, "done", wall, spi, psnr, last, trainer.last_eval.get("psnr_mask"), warnings)
+
+
+def _log_records(run_dir: Path) -> list[dict]:
+    try:
+        lines = (run_dir / runs.LOG).read_text().splitlines()
+    except OSError:
+        return []
+    out = []
+    for line in lines:
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
 
 
 class _Null:
