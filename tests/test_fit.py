@@ -353,3 +353,14 @@ def test_tensorboard_scalars_and_previews_survive_a_resume(tiny_scene, tmp_path)
     assert {"preview/rgb", "preview/normal"} <= set(tags["images"])
     fit(tiny_scene, tmp_path / "quiet", tiny(iters=5), show_progress=False, tensorboard=False)
     assert not (tmp_path / "quiet" / "tensorboard").exists()
+
+
+def test_held_out_views_render_within_eval_max_side(tiny_scene, monkeypatch):
+    seen = []
+    tr = Trainer(Scene.load(tiny_scene), tiny(extra=["train.eval_max_side=12"]), torch.device("cpu"))
+    real = tr.render_image
+    monkeypatch.setattr(tr, "render_image", lambda i, width=0, on_chunk=None: (seen.append(width), real(i, width))[1])
+    assert tr.evaluate(1) is not None and seen == [12]  # 24 px views at most 12 px on the long side
+    tr.cfg.train.eval_max_side = 0
+    tr.evaluate(1)
+    assert seen[-1] == 0  # 0: the training size

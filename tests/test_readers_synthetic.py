@@ -210,3 +210,17 @@ def test_user_region_of_interest(tmp_path, monkeypatch, capsys):
     for bad in (["--center", "1,2"], ["--radius", "-1"], ["--center", "1,nan,2"]):
         code, err = run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "x", *bad], monkeypatch, capsys)
         assert code == 2 and ("--center" in err or "--radius" in err), err
+
+
+def test_user_region_of_interest_as_a_box(tmp_path, monkeypatch, capsys):
+    from test_readers_util import run_cli
+
+    js = _transforms(tmp_path / "a")
+    code, err = run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s", "--kind", "object",
+                         "--bbox", "-1,-2,0,1,2,4"], monkeypatch, capsys)
+    assert code == 0, err
+    s = Scene.load(tmp_path / "s")  # centre (0, 0, 2); the sphere around the box: radius = half its diagonal
+    assert np.allclose(s.normalization.center, [0, 0, 2]) and s.normalization.scale == pytest.approx(1 / 3)
+    for bad in (["--bbox", "0,0,0,1,1"], ["--bbox", "0,0,0,1,-1,1"], ["--bbox", "0,0,0,1,1,1", "--radius", "2"]):
+        code, err = run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "x", *bad], monkeypatch, capsys)
+        assert code == 2 and "--bbox" in err and len(err.strip().splitlines()) == 1, err

@@ -29,7 +29,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         repeats: int = typer.Option(5, help="Timed steps per case (median reported), after two warm-up steps."),
         device: str = typer.Option("auto", help="auto, cpu or cuda."),
         threads: int = typer.Option(0, help="Torch threads per worker (0: torch default)."),
-        json_out: Path = typer.Option(Path("bench-encoding.json"), "--json", help="Where to write the JSON results."),
+        json_out: Path = typer.Option(Path("bench-encoding.json"), "-o", "--output", "--json", help="Where to write the JSON results."),
     ) -> None:
         cfg = EncodingBenchConfig(
             sizes=tuple(s.strip() for s in sizes.split(",") if s.strip()),

@@ -20,7 +20,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         steps: int = typer.Option(10, "--steps", help="timed steps per stage (after 2 warm-up steps)"),
         set_: List[str] = typer.Option([], "--set", show_default='none', help="config override for every row, e.g. train.rays=256"),
         device: Optional[str] = typer.Option(None, "--device", show_default='auto'),
-        json_out: Path = typer.Option(Path("bench_step.json"), "--json", help="where the JSON result goes"),
+        json_out: Path = typer.Option(Path("bench-step.json"), "-o", "--output", "--json", help="where the JSON result goes"),
         workdir: Path = typer.Option(Path("runs/bench"), "--workdir", help="folder for the built-in scene"),
     ) -> None:
         from neudon_core.atomic import write_json

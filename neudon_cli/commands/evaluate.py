@@ -132,7 +132,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     def bench_eval(
         sizes: List[int] = typer.Option([20_000, 100_000, 400_000], "--size", help="Points per side; repeat."),
         repeats: int = typer.Option(3, "--repeats"),
-        out: Path = typer.Option(Path("bench_eval.json"), "-o", "--output", "--out"),
+        out: Path = typer.Option(Path("bench-eval.json"), "-o", "--output", "--out"),
     ) -> None:
         from neudon_core.evaluate.bench import bench_table, run_bench
 

@@ -99,7 +99,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         margin: float = typer.Option(2.0, "--margin"),
         fit_seconds: float = typer.Option(90.0, "--fit-seconds", help="fitting budget of the neural stand-in"),
         device: str = typer.Option("auto", "--device"),
-        json_out: Optional[Path] = typer.Option(None, "--json", show_default='none', help="write the full report here"),
+        json_out: Optional[Path] = typer.Option(None, "-o", "--output", "--json", show_default='none', help="write the full report here"),
     ) -> None:
         from neudon_core.atomic import write_json
         from neudon_core.bench.mesh import MeshBenchConfig, run_mesh_bench

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal, Optional
 
+import numpy as np
 import typer
 from rich.table import Table
 
@@ -110,6 +111,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                              help="Region of interest centre x,y,z in the input's world units."),
         radius: Optional[float] = typer.Option(None, "--radius", show_default='fitted to the sparse points', help="Region of interest radius in world units (objects: "
                                                "the sphere the SDF lives in; indoor: half the box side)."),
+        bbox: Optional[str] = typer.Option(None, "--bbox", show_default="none", help="Region of interest as an "
+                                           "axis-aligned box xmin,ymin,zmin,xmax,ymax,zmax in world units (sets "
+                                           "--center and --radius: objects the sphere around it, indoor its box)"),
         force: bool = typer.Option(False, "--force", help="Replace a scene already in the output folder (a folder "
                                    "holding anything else is never written into)."),
         bg_model: Optional[BgModelName] = typer.Option(None, "--bg-model", show_default="fit decides from the scene",
@@ -123,8 +127,23 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
         if bg_model is not None and bg_model not in BACKGROUND_MODELS:
             raise ConfigError(f"--bg-model must be one of {', '.join(BACKGROUND_MODELS)}, got {bg_model!r}")
+        c3 = _triple(center, "--center")
+        if bbox is not None:  # an axis-aligned box: its centre, and the radius that holds it for the scene's kind
+            if c3 is not None or radius is not None:
+                raise ConfigError("--bbox sets the centre and the radius: give it alone, or --center / --radius")
+            vals = [v.strip() for v in bbox.split(",")]
+            try:
+                lo_hi = [float(v) for v in vals]
+            except ValueError:
+                lo_hi = []
+            if len(lo_hi) != 6 or not all(np.isfinite(lo_hi)) or any(lo_hi[i + 3] <= lo_hi[i] for i in range(3)):
+                raise ConfigError(f"--bbox {bbox!r}: expected xmin,ymin,zmin,xmax,ymax,zmax with each max > min")
+            lo, hi = np.array(lo_hi[:3]), np.array(lo_hi[3:])
+            c3 = tuple(float(v) for v in (lo + hi) / 2)
+            half = (hi - lo) / 2
+            radius = float(half.max() if kind == "indoor" else np.linalg.norm(half))  # box side / enclosing sphere
         opts = ReaderOptions(kind=kind, test_every=test_every, background=background, images=images,
-                             masks=not no_masks, bg_model=bg_model, center=_triple(center, "--center"), radius=radius)
+                             masks=not no_masks, bg_model=bg_model, center=c3, radius=radius)
         if from_ is not None:
             scene = read_scene(from_, path, output, opts, force=force)
             results.print(_summary(scene))

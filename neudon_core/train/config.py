@@ -163,7 +163,8 @@ class TrainConfig:
     log_every: int = 50
     preview_width: int = 128
     eval_views: int = 3  # held-out views rendered for the final PSNR (0 = skip)
-    eval_width: int = 0  # 0: full size
+    eval_width: int = 0  # > 0: render held-out views at this width; 0: at most eval_max_side on the long side
+    eval_max_side: int = 1024  # the held-out views' long side when eval_width is 0 (0: the training size)
     eval_every: int = 0  # > 0: also render the held-out views every this many steps (log.jsonl, TensorBoard)
     nan_patience: int = 5
     downscale: int = 0  # train (and evaluate) on images shrunk by this factor; 0: the smallest keeping max_side
@@ -343,6 +344,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("train.preview_every, train.eval_views and train.eval_every must be >= 0 (0: none)")
     if not 0.0 <= cfg.train.mask_rays <= 1.0:
         raise ConfigError("train.mask_rays must be in [0, 1] (share of rays drawn inside the masks)")
+    if cfg.train.eval_width < 0 or cfg.train.eval_max_side < 0:
+        raise ConfigError("train.eval_width and train.eval_max_side must be >= 0 (0: automatic / full size)")
     if cfg.train.downscale < 0 or cfg.train.max_side < 0:
         raise ConfigError("train.downscale and train.max_side must be >= 0 (0: automatic / full size)")
     if cfg.train.num_taps not in (4, 6):
