@@ -174,7 +174,7 @@ class Trainer:
         if lc.depth > 0 and "depth" in batch:
             ok = batch["depth"] > 0
             dist = out["depth"]
-            if lc.depth_at == "crossing":  # the zero level itself, not the weights' mean in front of it
+            if lc.depth_at == "crossing":  # the zero level itself, not the weights' mean (off it by ~0.35 s)
                 from .multiview import surface_crossing
 
                 dist, has = surface_crossing(out["f"].reshape(out["weights"].shape), out["mids"])
