@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from neudon_core.train import losses as L
@@ -81,3 +82,16 @@ def test_mask_sdf_loss_is_unbiased_at_silhouettes():
     best_opa = radii[min(range(len(radii)), key=opa_l.__getitem__)]
     assert abs(best_sdf - 0.3) < 0.0006  # one scan step
     assert best_opa < 0.3 - 0.001
+
+
+def test_smoothness_forms_order_in_the_angle():
+    """Eq. 11 grows with the fourth power of the angle between neighbouring normals, the l2 form with the second:
+    a gentle bulge (0.01 rad) costs eq. 11 2.5e-9 and the l2 form 1e-4."""
+    import math
+
+    th = 0.01
+    n0 = torch.tensor([[0.0, 0.0, 1.0]])
+    n1 = torch.tensor([[math.sin(th), 0.0, math.cos(th)]])
+    assert float(L.smoothness(n0, n1)) == pytest.approx(th**4 / 4, rel=1e-2)
+    assert float(L.smoothness(n0, n1, form="l2")) == pytest.approx(th**2, rel=1e-2)
+    assert float(L.smoothness(n0, n0, form="l2")) == 0.0

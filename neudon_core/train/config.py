@@ -93,6 +93,7 @@ class LossConfig:
     bias_t: str = "argmax"  # the ray's surface point t* of the bias loss: argmax of the weights (NeuRodin) | median
     smooth: float = 0.005
     smooth_eps: float = 0.01
+    smooth_form: str = "paper"  # paper: eq. 11 (n.n' - 1)^2 | l2 (ours): |n - n'|^2, second order in the angle
     smooth_points: int = 4096
     lipschitz: float = 1e-5
     curvature: float = 0.0  # Neuralangelo
@@ -321,6 +322,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.rgb_region must be auto, all or mask")
     if cfg.loss.mask_kind not in ("sdf", "opacity"):
         raise ConfigError("loss.mask_kind must be sdf or opacity")
+    if cfg.loss.smooth_form not in ("paper", "l2"):
+        raise ConfigError("loss.smooth_form must be paper (eq. 11) or l2")
     if cfg.loss.depth_at not in ("mean", "crossing"):
         raise ConfigError("loss.depth_at must be mean (the rendered depth) or crossing (the SDF's zero crossing)")
     if cfg.loss.depth_align not in ("image", "none"):

@@ -51,9 +51,12 @@ def bias_correction(f_after: torch.Tensor) -> torch.Tensor:
     return torch.relu(f_after).mean()
 
 
-def smoothness(n0: torch.Tensor, n1: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
-    """Eq. 11: (n(x) . n(x + eps_t) - 1)^2 for unit normals."""
-    e = ((n0 * n1).sum(-1) - 1.0) ** 2
+def smoothness(n0: torch.Tensor, n1: torch.Tensor, weights: torch.Tensor | None = None,
+               form: str = "paper") -> torch.Tensor:
+    """Eq. 11: (n(x) . n(x + eps_t) - 1)^2 for unit normals; `form="l2"` (ours): |n(x) - n(x + eps_t)|^2 =
+    2 (1 - n . n'), of second order in the angle between the normals where eq. 11 is of fourth."""
+    dot = (n0 * n1).sum(-1)
+    e = 2.0 * (1.0 - dot) if form == "l2" else (dot - 1.0) ** 2
     return e.mean() if weights is None else (weights * e).mean()
 
 

@@ -211,7 +211,7 @@ class Trainer:
             with torch.no_grad():
                 v = self.fields.variance(x, feats, S.var_cap(self.cfg, self.step_i))
             w = L.adaptive_weights(v, lc.mu, lc.eta, lc.k, lc.tau, ref=out["var"])
-        return L.smoothness(n0, F.normalize(g1, dim=-1), w)
+        return L.smoothness(n0, F.normalize(g1, dim=-1), w, lc.smooth_form)
 
     def step(self) -> dict[str, Any]:
         """One iteration at self.step_i; returns scalars for the log (skipped=True on NaN/inf)."""
