@@ -135,6 +135,8 @@ def test_version_and_eval_choices(tiny_scene, tmp_path):
 def test_every_option_shows_its_default_and_choices():
     """Walk the whole app: each option that takes a value says its default (or is required), and an option with
     fixed choices lists them."""
+    from typing import Literal, get_args, get_origin
+
     import typer
     from typer.core import TyperOption
 
@@ -157,8 +159,6 @@ def test_every_option_shows_its_default_and_choices():
             single_flag = p.is_flag and not p.secondary_opts
             if not single_flag and not p.required and "[default:" not in text:
                 missing.append(f"{' '.join(path)} {opts}")
-            from typing import Literal, get_args, get_origin
-
             ann = p.type_descriptor.annotation
             if get_origin(ann) is not Literal:  # Optional[Literal[...]]
                 ann = next((a for a in get_args(ann) if get_origin(a) is Literal), ann)

@@ -27,6 +27,7 @@ from . import losses as L
 from . import schedules as S
 from .backgrounds import resolve_background
 from .health import HealthCheck
+from .multiview import MultiViewTerms, surface_crossing
 from .checkpoint import check_same_config, load_checkpoint, save_checkpoint, set_rng_state
 from .config import Config
 from .data import RaySource, image_rays
@@ -74,8 +75,6 @@ class Trainer:
         self.data = RaySource(scene, device, depth="depth" in self.priors)
         self.multiview = None
         if cfg.loss.points > 0 or cfg.loss.ncc > 0 or cfg.loss.warp > 0:
-            from .multiview import MultiViewTerms
-
             self.multiview = MultiViewTerms(cfg, scene, self.data, device)
         centers = scene.normalization.to_normalized(scene.camera_centers())
         self.fields = FieldSet(cfg, len(self.data.indices), scene.kind, centers,
@@ -175,8 +174,6 @@ class Trainer:
             ok = batch["depth"] > 0
             dist = out["depth"]
             if lc.depth_at == "crossing":  # the zero level itself, not the weights' mean (off it by ~0.35 s)
-                from .multiview import surface_crossing
-
                 dist, has = surface_crossing(out["f"].reshape(out["weights"].shape), out["mids"])
                 ok = ok & has
             if ok.sum() >= 3:
