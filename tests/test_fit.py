@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -31,13 +32,13 @@ def tiny(preset="neudonatello", iters=20, extra=()):
 def test_stage_switch_changes_exactly_what_method_lists():
     cfg = resolve_config("neudonatello", "cpu", 100)
     s1, s2 = stage_settings(cfg, 1), stage_settings(cfg, 2)
-    changed = {k for k in s1 if s1[k] != s2[k]}
+    changed = {f.name for f in dataclasses.fields(s1) if getattr(s1, f.name) != getattr(s2, f.name)}
     assert changed == {"density", "grad_mode", "nll", "bias", "smooth", "lipschitz", "adaptive", "uncertainty_frozen"}
-    assert (s1["density"], s2["density"]) == ("volsdf", "tuvr")
-    assert (s1["grad_mode"], s2["grad_mode"]) == ("numerical", "analytic")
-    assert s1["nll"] == 0.01 and s2["nll"] == 0.0 and s1["bias"] and not s2["bias"]
-    assert s2["smooth"] == 0.005 and s2["lipschitz"] == 1e-5 and s1["smooth"] == s1["lipschitz"] == 0
-    assert not s1["adaptive"] and s2["adaptive"] and s2["uncertainty_frozen"]
+    assert (s1.density, s2.density) == ("volsdf", "tuvr")
+    assert (s1.grad_mode, s2.grad_mode) == ("numerical", "analytic")
+    assert s1.nll == 0.01 and s2.nll == 0.0 and s1.bias and not s2.bias
+    assert s2.smooth == 0.005 and s2.lipschitz == 1e-5 and s1.smooth == s1.lipschitz == 0
+    assert not s1.adaptive and s2.adaptive and s2.uncertainty_frozen
     assert switch_step(cfg) == 50
 
 

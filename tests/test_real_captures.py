@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from neudon_core.fields.fieldset import FieldSet, bound_variance, variance_cap
+from neudon_core.render.renderer import RenderOutput
 from neudon_core.scene.model import Scene
 from neudon_core.train import fit, resolve_config
 from neudon_core.train.backgrounds import choose_background, plain_backdrop
@@ -248,8 +249,11 @@ def test_colour_loss_inside_masks_when_the_outside_is_not_one_colour(masked, tmp
     tr = Trainer(Scene.load(tmp_path / "s"), resolve_config("baseline", "cpu", 5, TINY), torch.device("cpu"))
     assert not tr.data.plain_outside and tr.rgb_in_mask
     batch = tr.data.sample(64)
-    out = {"rgb": torch.where(batch["mask"][:, None], batch["rgb"], 1 - batch["rgb"]), "var": None, "grad": torch.zeros(1, 3),
-           "acc": batch["mask"].float(), "t_star": torch.ones(64), "weights": torch.ones(64, 1)}
+    z = torch.zeros(64)
+    out = RenderOutput(rgb=torch.where(batch["mask"][:, None], batch["rgb"], 1 - batch["rgb"]), acc=batch["mask"].float(),
+                       weights=torch.ones(64, 1), depth=z, normal=torch.zeros(64, 3), f=z, grad=torch.zeros(1, 3),
+                       x=torch.zeros(64, 3), scale=z, mids=torch.ones(64, 1), edges=torch.ones(64, 2), scale_map=z,
+                       t_star=torch.ones(64))
     tr.cfg.loss.eikonal = 0.0
     _, parts = tr.losses(batch, out, 0)
     assert float(parts["rgb"]) == 0.0  # errors outside the masks do not count

@@ -117,7 +117,7 @@ def _beta_c(fields, cfg, st) -> float:
     near, far = torch.full((64,), 1.5), torch.full((64,), 3.0)
     with torch.no_grad():
         out = render_rays(fields, o, d, near, far, None, st, cfg)
-    return float(out["rgb_var"].mean())
+    return float(out.rgb_var.mean())
 
 
 @pytest.mark.parametrize("colors", ["per_draw", "mean"])
@@ -264,7 +264,7 @@ def test_colour_sensitivity_is_zero_on_a_plain_wall_and_not_on_a_textured_one():
         d = torch.nn.functional.normalize(torch.tensor([[0.5, 0.0, 1.0]]) + 0.05 * torch.randn(32, 3), dim=-1)
         with torch.no_grad():
             out = render_rays(fields, o, d, torch.full((32,), 1.5), torch.full((32,), 3.5), None, st, cfg)
-        sens[name] = float(out["colour_sensitivity"].mean())
+        sens[name] = float(out.colour_sensitivity.mean())
     assert sens["plain"] < 1e-4 and sens["stripes"] > 1.0, sens
 
 

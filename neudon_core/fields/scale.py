@@ -25,6 +25,8 @@ class ScaleNet(nn.Module):
         if conditioning not in CONDITIONINGS:
             raise ValueError(f"unknown scale conditioning {conditioning!r}")
         self.conditioning = conditioning
+        self.uses_direction = conditioning in ("position+direction", "position+direction+uncertainty")
+        self.uses_variance = conditioning == "position+direction+uncertainty"
         self.floor = floor
         self.dir_freq = dir_freq
         raw = math.log(math.expm1(max(init - floor, 1e-8)))
@@ -33,9 +35,9 @@ class ScaleNet(nn.Module):
             self.lin = None
         else:
             n_in = z_dim
-            if "direction" in conditioning:
+            if self.uses_direction:
                 n_in += dir_enc_dim(dir_freq)
-            if "uncertainty" in conditioning:
+            if self.uses_variance:
                 n_in += 1
             self.lin = nn.Linear(n_in, 1)
             with torch.no_grad():
@@ -47,9 +49,9 @@ class ScaleNet(nn.Module):
         if self.lin is None:
             return (nn.functional.softplus(self.raw) + self.floor).expand(z.shape[0])
         parts = [z]
-        if "direction" in self.conditioning:
+        if self.uses_direction:
             parts.append(frequency_encoding(view_dir, self.dir_freq))
-        if "uncertainty" in self.conditioning:
+        if self.uses_variance:
             # log-variance: beta_f^2 spans decades, a linear layer needs it on a usable scale
             parts.append(torch.log(var)[:, None] if var is not None else torch.zeros_like(z[:, :1]))
         return nn.functional.softplus(self.lin(torch.cat(parts, -1))[:, 0]) + self.floor

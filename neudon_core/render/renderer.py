@@ -38,6 +38,38 @@ class RenderState:
     var_cap: float = 0.0  # bound on beta_f^2 this step (fields.fieldset.variance_cap); 0 = none
 
 
+
+@dataclass
+class RenderOutput:
+    """What `render_rays` gives the losses, previews and logs; per ray (R, ...) or per sample (R * S, ...).
+
+    Optional fields are None where the stage or the preset does not compute them."""
+
+    rgb: torch.Tensor  # (R, 3) composited colour, background included
+    acc: torch.Tensor  # (R,) opacity of the SDF part
+    weights: torch.Tensor  # (R, S)
+    depth: torch.Tensor  # (R,) weights' mean distance along the ray
+    normal: torch.Tensor  # (R, 3) weights' mean normal
+    f: torch.Tensor  # (R * S,) SDF at the samples
+    grad: torch.Tensor  # (R * S, 3) SDF gradient at the samples
+    x: torch.Tensor  # (R * S, 3) sample points
+    scale: torch.Tensor  # (R * S,) density scale used
+    mids: torch.Tensor  # (R, S) sample distances
+    edges: torch.Tensor  # (R, S + 1) sample interval edges
+    scale_map: torch.Tensor  # (R,) weights' mean scale
+    t_star: torch.Tensor  # (R,) sample of the largest weight (bias and smoothness losses)
+    var: torch.Tensor | None = None  # (R * S,) bounded beta_f^2
+    laplacian: torch.Tensor | None = None  # (R * S,) with the curvature loss
+    s_free: torch.Tensor | None = None  # share of samples with s_u below the bound
+    var_map: torch.Tensor | None = None  # (R,) weights' mean beta_f^2
+    var_raw_mean: torch.Tensor | None = None  # mean phi_u output before the bound
+    mc_share: float | None = None  # share of samples given per-draw Monte Carlo colours
+    rgb_var: torch.Tensor | None = None  # (R, 3) Monte Carlo colour variance beta_C^2
+    colour_sensitivity: torch.Tensor | None = None  # (R,) preset `ambiguity`
+    ray_log_var: torch.Tensor | None = None  # (R,) preset `ambiguity`
+    interlevel: torch.Tensor | None = None  # proposal supervision loss (training)
+    t_median: torch.Tensor | None = None  # (R,) with loss.bias_t = median
+
 def _point_grads(geo, x: torch.Tensor, st: RenderState, want_taps: bool = False):
     """f, z, feats, grad (+ laplacian) at x by the stage's gradient mode; with `want_taps` (numerical mode)
     also (tap points, tap features, step) of the stencil, else None."""
@@ -99,10 +131,9 @@ MC_WEIGHT_MIN = 1e-3  # measured on the demo at step 3: 48 % of the samples abov
 
 
 def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor,
-                image_ids: torch.Tensor | None, st: RenderState, cfg, bg_color: torch.Tensor | None = None) -> dict:
+                image_ids: torch.Tensor | None, st: RenderState, cfg, bg_color: torch.Tensor | None = None) -> RenderOutput:
     R = o.shape[0]
     pc = cfg.proposal
-    out: dict = {}
     # ---- proposal sampling ------------------------------------------------------------------
     if len(fields.proposals) > 0:
         edges = uniform_edges(near, far, pc.samples[0], st.training)
@@ -167,15 +198,15 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
         color = color + t_last[:, None] * bg
 
     acc = w.sum(1)
-    out.update(rgb=color, acc=acc, weights=w, depth=(w * mids).sum(1) / acc.clamp_min(1e-6),
-               normal=(w[..., None] * normal.reshape(R, S, 3)).sum(1), f=f, grad=grad, x=x, var=var,
-               scale=s, laplacian=lap, mids=mids, edges=edges)
-    out["scale_map"] = (w * sR).sum(1)
+    out = RenderOutput(rgb=color, acc=acc, weights=w, depth=(w * mids).sum(1) / acc.clamp_min(1e-6),
+                       normal=(w[..., None] * normal.reshape(R, S, 3)).sum(1), f=f, grad=grad, x=x, var=var,
+                       scale=s, laplacian=lap, mids=mids, edges=edges, scale_map=(w * sR).sum(1),
+                       t_star=mids.gather(1, w.argmax(1)[:, None])[:, 0])
     if not st.s_learned:
-        out["s_free"] = (s_u.detach() < st.s_bound).float().mean()
+        out.s_free = (s_u.detach() < st.s_bound).float().mean()
     if var is not None:
-        out["var_map"] = (w * var.reshape(R, S)).sum(1)
-        out["var_raw_mean"] = var_raw.detach().mean()
+        out.var_map = (w * var.reshape(R, S)).sum(1)
+        out.var_raw_mean = var_raw.detach().mean()
     # ---- Monte Carlo uncertainty (sec. 3.2) ------------------------------------------------------
     if st.mc and var is not None:
         eps = torch.randn(R, S, st.n_mc, device=o.device, dtype=fR.dtype)
@@ -184,22 +215,20 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
         w_n, t_n = weights_from_alpha(alpha_n.transpose(1, 2))  # (R, N, S), (R, N)
         rgb_n = rgbR
         if per_draw:
-            rgb_n, out["mc_share"] = _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R, S)
-        out["rgb_var"] = draw_colors_variance(w_n, t_n, rgb_n, bg)
+            rgb_n, out.mc_share = _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R, S)
+        out.rgb_var = draw_colors_variance(w_n, t_n, rgb_n, bg)
         if cfg.loss.ambiguity > 0:
-            out.update(colour_sensitivity(fR, fprime, delta, sR, rgbR, bg, st, w.detach(), var.reshape(R, S)))
+            out.colour_sensitivity, out.ray_log_var = colour_sensitivity(fR, fprime, delta, sR, rgbR, bg, st,
+                                                                         w.detach(), var.reshape(R, S))
     # ---- proposal supervision -----------------------------------------------------------------
     if prop_hist and st.training:
-        out["interlevel"] = sum(interlevel_loss(edges, w, e, wp) for e, wp in prop_hist)
-    # surface point per ray (argmax of the weights), used by the bias and smoothness losses
-    imax = w.argmax(1)
-    out["t_star"] = mids.gather(1, imax[:, None])[:, 0]
+        out.interlevel = sum(interlevel_loss(edges, w, e, wp) for e, wp in prop_hist)
     if cfg.loss.bias_t == "median":  # only the bias loss reads it
-        out["t_median"] = median_depth(w.detach(), edges)
+        out.t_median = median_depth(w.detach(), edges)
     return out
 
 
-def colour_sensitivity(f, fprime, delta, s, rgb, bg, st: RenderState, w, var) -> dict:
+def colour_sensitivity(f, fprime, delta, s, rgb, bg, st: RenderState, w, var) -> tuple[torch.Tensor, torch.Tensor]:
     """How much the ray's colour changes when its surface moves: |C(f + s) - C(f - s)| / 2 s̄ (our extension,
     preset `ambiguity`; not in the paper).
 
@@ -221,7 +250,7 @@ def colour_sensitivity(f, fprime, delta, s, rgb, bg, st: RenderState, w, var) ->
         s_ray = (w * s).sum(1) / w.sum(1).clamp_min(1e-6)
         sens = (cs[0] - cs[1]).abs().mean(-1) / (2 * s_ray.clamp_min(1e-6))
     logv = (w * torch.log(var)).sum(1) / w.sum(1).clamp_min(1e-6)
-    return {"colour_sensitivity": sens, "ray_log_var": logv}
+    return sens, logv
 
 
 def median_depth(w: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:

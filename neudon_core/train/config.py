@@ -299,7 +299,7 @@ def validate_config(cfg: Config) -> None:
 
     if cfg.model.scale_conditioning not in CONDITIONINGS:
         raise ConfigError(f"model.scale_conditioning must be one of {', '.join(CONDITIONINGS)}")
-    if "uncertainty" in cfg.model.scale_conditioning and not cfg.model.uncertainty:
+    if cfg.model.scale_conditioning == "position+direction+uncertainty" and not cfg.model.uncertainty:
         raise ConfigError("model.scale_conditioning uses the uncertainty but model.uncertainty is off")
     for k in ("density_stage1", "density_stage2"):
         if getattr(cfg.render, k) not in ("volsdf", "tuvr", "neus"):

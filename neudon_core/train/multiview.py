@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..render.renderer import RenderOutput
+
 NCC_EPS = 1e-4  # variance floor: a flat patch carries no evidence (its NCC is ~0, not undefined)
 
 
@@ -198,7 +200,7 @@ class MultiViewTerms:
     def active(self, step: int) -> bool:
         return step >= self.cfg.loss.mv_start * self.cfg.train.iters
 
-    def parts(self, fields, batch: dict, out: dict, step: int) -> dict[str, tuple[float, torch.Tensor]]:
+    def parts(self, fields, batch: dict, out: RenderOutput, step: int) -> dict[str, tuple[float, torch.Tensor]]:
         lc = self.cfg.loss
         parts: dict[str, tuple[float, torch.Tensor]] = {}
         if self.points is not None and len(self.points):
@@ -206,14 +208,14 @@ class MultiViewTerms:
             parts["points"] = (lc.points, sparse_point_sdf(fields.geometry.sdf, pick))
         if self.images is None or not self.active(step):
             return parts
-        w = out["weights"]
+        w = out.weights
         R, S = w.shape
         sel = torch.arange(min(R, lc.mv_rays), device=w.device)
         img, pix = batch["image_ids"][sel], torch.stack([batch["px"][sel], batch["py"][sel]], -1)
         o, d = batch["o"][sel], batch["d"][sel]
         if lc.ncc > 0:  # Geo-NeuS: the zero crossing, its analytic normal, the best source views
-            f = out["f"].reshape(R, S)[sel]
-            t0, has = surface_crossing(f, out["mids"][sel])
+            f = out.f.reshape(R, S)[sel]
+            t0, has = surface_crossing(f, out.mids[sel])
             if has.any():
                 x = o[has] + d[has] * t0[has, None]
                 _, _, _, g = fields.geometry.forward_with_grad(x)
@@ -224,8 +226,8 @@ class MultiViewTerms:
         if lc.warp > 0:  # NeuralWarp: the heaviest samples of each ray, weighted, occluded views masked
             k = min(lc.warp_samples, S)
             ws, idx = w[sel].topk(k, dim=1)
-            xs = out["x"].reshape(R, S, 3)[sel].gather(1, idx[..., None].expand(-1, -1, 3)).reshape(-1, 3)
-            gs = out["grad"].reshape(R, S, 3)[sel].gather(1, idx[..., None].expand(-1, -1, 3)).reshape(-1, 3)
+            xs = out.x.reshape(R, S, 3)[sel].gather(1, idx[..., None].expand(-1, -1, 3)).reshape(-1, 3)
+            gs = out.grad.reshape(R, S, 3)[sel].gather(1, idx[..., None].expand(-1, -1, 3)).reshape(-1, 3)
             rep = lambda t: t[:, None].expand(-1, k, *t.shape[1:]).reshape(-1, *t.shape[1:])  # noqa: E731
             vis = lambda x, c: segment_visible(fields.geometry.sdf, x, c)  # noqa: E731
             cost, ok = photo_consistency(self.images, rep(img), rep(pix), xs.detach(),

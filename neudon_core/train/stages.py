@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
 
 
 def switch_step(cfg) -> int:
@@ -15,27 +15,40 @@ def stage_at(cfg, step: int) -> int:
     return 1 if step < switch_step(cfg) else 2
 
 
-def stage_settings(cfg, stage: int) -> dict[str, Any]:
+@dataclass(frozen=True)
+class StageSettings:
     """Everything the stage switch changes (METHOD.md 'Losses and stages'), and nothing else."""
+
+    density: str  # the density of the rendering (render.density_stage1 / _stage2)
+    grad_mode: str  # numerical | analytic SDF gradients
+    nll: float  # weight of the Monte Carlo colour NLL (0: no Monte Carlo draws)
+    bias: bool  # the bias-correction term (its weight follows its own ramp)
+    smooth: float  # weight of the smoothness term (eq. 11)
+    lipschitz: float  # weight of the colour network's Lipschitz bound
+    adaptive: bool  # uncertainty-adaptive weights on eikonal and smoothness
+    uncertainty_frozen: bool  # phi_u (and the features it reads) no longer train
+
+
+def stage_settings(cfg, stage: int) -> StageSettings:
     unc = cfg.model.uncertainty
     if stage == 1:
-        return {
-            "density": cfg.render.density_stage1,
-            "grad_mode": cfg.train.grad_stage1,
-            "nll": cfg.loss.nll if unc else 0.0,
-            "bias": True,
-            "smooth": 0.0,
-            "lipschitz": 0.0,
-            "adaptive": bool(cfg.loss.adaptive and cfg.loss.adaptive_stage1 and unc),
-            "uncertainty_frozen": False,
-        }
-    return {
-        "density": cfg.render.density_stage2,
-        "grad_mode": cfg.train.grad_stage2,
-        "nll": 0.0,
-        "bias": False,
-        "smooth": cfg.loss.smooth,
-        "lipschitz": cfg.loss.lipschitz,
-        "adaptive": bool(cfg.loss.adaptive and unc),
-        "uncertainty_frozen": True,
-    }
+        return StageSettings(
+            density=cfg.render.density_stage1,
+            grad_mode=cfg.train.grad_stage1,
+            nll=cfg.loss.nll if unc else 0.0,
+            bias=True,
+            smooth=0.0,
+            lipschitz=0.0,
+            adaptive=bool(cfg.loss.adaptive and cfg.loss.adaptive_stage1 and unc),
+            uncertainty_frozen=False,
+        )
+    return StageSettings(
+        density=cfg.render.density_stage2,
+        grad_mode=cfg.train.grad_stage2,
+        nll=0.0,
+        bias=False,
+        smooth=cfg.loss.smooth,
+        lipschitz=cfg.loss.lipschitz,
+        adaptive=bool(cfg.loss.adaptive and unc),
+        uncertainty_frozen=True,
+    )

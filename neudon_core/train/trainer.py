@@ -21,7 +21,7 @@ from ..device import pick_device
 from ..errors import InputError, TrainingError
 from ..fields.fieldset import FieldSet
 from ..progress import console, make_progress
-from ..render.renderer import RenderState, render_rays
+from ..render.renderer import RenderOutput, RenderState, render_rays
 from ..scene.model import Scene
 from . import losses as L
 from . import schedules as S
@@ -102,7 +102,7 @@ class Trainer:
         if stage == self.stage:
             return
         self.stage = stage
-        if stage_settings(self.cfg, stage)["uncertainty_frozen"]:
+        if stage_settings(self.cfg, stage).uncertainty_frozen:
             self.fields.freeze_uncertainty()
         elif self.fields.uncertainty is not None:
             self.fields.uncertainty.requires_grad_(True)
@@ -115,10 +115,10 @@ class Trainer:
             n = S.active_levels(cfg, step)
             fixed = max(2.0 / (cfg.grid.base_res * S.grid_growth(cfg) ** (n - 1)), cfg.train.num_step_min)
         return RenderState(
-            stage=stage_at(cfg, step), density=set_["density"], grad_mode=set_["grad_mode"],
-            s_bound=S.s_bound(cfg, step), mc=training and set_["nll"] > 0, training=training,
+            stage=stage_at(cfg, step), density=set_.density, grad_mode=set_.grad_mode,
+            s_bound=S.s_bound(cfg, step), mc=training and set_.nll > 0, training=training,
             num_step_max=cfg.train.num_step_max, num_step_min=cfg.train.num_step_min, num_step_fixed=fixed,
-            laplacian=training and cfg.loss.curvature > 0 and set_["grad_mode"] == "numerical",
+            laplacian=training and cfg.loss.curvature > 0 and set_.grad_mode == "numerical",
             fprime_min=cfg.render.fprime_min, n_mc=cfg.render.n_mc, s_learned=cfg.schedule.s_learned,
             num_taps=cfg.train.num_taps, var_cap=S.var_cap(cfg, step))
 
@@ -129,52 +129,52 @@ class Trainer:
         return {k: v for k, v in lrs.items() if any(g["name"] == k for g in self.optimizer.param_groups)}
 
     # ---- one iteration ----------------------------------------------------------------------------
-    def losses(self, batch: dict, out: dict, step: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def losses(self, batch: dict, out: RenderOutput, step: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         cfg, lc = self.cfg, self.cfg.loss
         st = stage_settings(cfg, stage_at(cfg, step))
         parts: dict[str, tuple[float, torch.Tensor]] = {}
         sel = batch["mask"] if self.rgb_in_mask else None  # NeuS: colour only where the mask says object
-        pred, gt = (out["rgb"], batch["rgb"]) if sel is None else (out["rgb"][sel], batch["rgb"][sel])
-        parts["rgb"] = (lc.rgb, L.rgb_l1(pred, gt) if gt.shape[0] else out["rgb"].sum() * 0.0)
-        var = out["var"]
+        pred, gt = (out.rgb, batch["rgb"]) if sel is None else (out.rgb[sel], batch["rgb"][sel])
+        parts["rgb"] = (lc.rgb, L.rgb_l1(pred, gt) if gt.shape[0] else out.rgb.sum() * 0.0)
+        var = out.var
         w_adapt = None
-        if st["adaptive"] and var is not None:
+        if st.adaptive and var is not None:
             w_adapt = L.adaptive_weights(var, lc.mu, lc.eta, lc.k, lc.tau)
-        parts["eikonal"] = (lc.eikonal, L.eikonal(out["grad"], w_adapt))
-        if st["nll"] > 0 and "rgb_var" in out and gt.shape[0]:
-            var_c = out["rgb_var"] if sel is None else out["rgb_var"][sel]
-            parts["nll"] = (st["nll"], L.beta_nll(pred, gt, var_c, lc.nll_gamma, lc.nll_eps))
-            if lc.ambiguity > 0 and "colour_sensitivity" in out:
+        parts["eikonal"] = (lc.eikonal, L.eikonal(out.grad, w_adapt))
+        if st.nll > 0 and out.rgb_var is not None and gt.shape[0]:
+            var_c = out.rgb_var if sel is None else out.rgb_var[sel]
+            parts["nll"] = (st.nll, L.beta_nll(pred, gt, var_c, lc.nll_gamma, lc.nll_eps))
+            if lc.ambiguity > 0 and out.colour_sensitivity is not None:
                 pick = (lambda t: t) if sel is None else (lambda t: t[sel])  # noqa: E731
-                parts["ambiguity"] = (lc.ambiguity, L.ambiguity(pick(out["ray_log_var"]), pred.detach(), gt,
-                                                                 pick(out["colour_sensitivity"]), lc.ambiguity_floor,
+                parts["ambiguity"] = (lc.ambiguity, L.ambiguity(pick(out.ray_log_var), pred.detach(), gt,
+                                                                 pick(out.colour_sensitivity), lc.ambiguity_floor,
                                                                  S.var_cap(cfg, step)))
         o, d = batch["o"], batch["d"]
         valid = batch["mask"] if "mask" in batch else None
-        if st["bias"]:
+        if st.bias:
             wb = S.bias_weight(cfg, step, self.scene.kind)
             if wb > 0:
-                t_star = out["t_median"] if lc.bias_t == "median" else out["t_star"].detach()
+                t_star = out.t_median if lc.bias_t == "median" else out.t_star.detach()
                 xb = o + d * (t_star + lc.bias_eps)[:, None]
                 fb = self.fields.geometry.sdf(xb)
                 if valid is None and self.scene.kind == "object":
-                    valid = out["acc"].detach() > 0.5
+                    valid = out.acc.detach() > 0.5
                 fb = fb[valid] if valid is not None else fb
                 if fb.numel():
                     parts["bias"] = (wb, L.bias_correction(fb))
-        if st["smooth"] > 0:
-            parts["smooth"] = (st["smooth"], self._smoothness(o, d, out, st["adaptive"]))
-        if st["lipschitz"] > 0:
-            parts["lipschitz"] = (st["lipschitz"], self.fields.color.lipschitz_loss())
-        if "interlevel" in out:
-            parts["interlevel"] = (cfg.proposal.interlevel_weight, out["interlevel"])
-        if lc.curvature > 0 and out["laplacian"] is not None:
-            parts["curvature"] = (S.curvature_weight(cfg, step), L.curvature(out["laplacian"]))
+        if st.smooth > 0:
+            parts["smooth"] = (st.smooth, self._smoothness(o, d, out, st.adaptive))
+        if st.lipschitz > 0:
+            parts["lipschitz"] = (st.lipschitz, self.fields.color.lipschitz_loss())
+        if out.interlevel is not None:
+            parts["interlevel"] = (cfg.proposal.interlevel_weight, out.interlevel)
+        if lc.curvature > 0 and out.laplacian is not None:
+            parts["curvature"] = (S.curvature_weight(cfg, step), L.curvature(out.laplacian))
         if lc.depth > 0 and "depth" in batch:
             ok = batch["depth"] > 0
-            dist = out["depth"]
+            dist = out.depth
             if lc.depth_at == "crossing":  # the zero level itself, not the weights' mean (off it by ~0.35 s)
-                dist, has = surface_crossing(out["f"].reshape(out["weights"].shape), out["mids"])
+                dist, has = surface_crossing(out.f.reshape(out.weights.shape), out.mids)
                 ok = ok & has
             if ok.sum() >= 3:
                 ids = batch["image_ids"][ok]
@@ -185,17 +185,17 @@ class Trainer:
             parts.update(self.multiview.parts(self.fields, batch, out, step))
         if lc.mask > 0 and "mask" in batch:
             if lc.mask_kind == "sdf":
-                f_rays = out["f"].reshape(out["weights"].shape)
+                f_rays = out.f.reshape(out.weights.shape)
                 parts["mask"] = (lc.mask, L.mask_sdf_bce(f_rays, batch["mask"], S.scale_ref(cfg, step)))
             else:
-                parts["mask"] = (lc.mask, L.mask_bce(out["acc"], batch["mask"]))
+                parts["mask"] = (lc.mask, L.mask_bce(out.acc, batch["mask"]))
         total = sum(w * v for w, v in parts.values())
         return total, {k: v for k, (_, v) in parts.items()}
 
     def _smoothness(self, o, d, out, adaptive: bool) -> torch.Tensor:
         """Eq. 11 at the ray surface points (argmax of the weights), analytic normals."""
         lc = self.cfg.loss
-        x = (o + d * out["t_star"].detach()[:, None]).detach()
+        x = (o + d * out.t_star.detach()[:, None]).detach()
         if x.shape[0] > lc.smooth_points:
             x = x[torch.randperm(x.shape[0], device=x.device)[: lc.smooth_points]]
         geo = self.fields.geometry
@@ -204,10 +204,10 @@ class Trainer:
         tang = F.normalize(torch.cross(n0.detach(), torch.randn_like(x), dim=-1), dim=-1)
         _, _, _, g1 = geo.forward_with_grad(x + lc.smooth_eps * tang)
         w = None
-        if adaptive and self.fields.uncertainty is not None and out["var"] is not None:
+        if adaptive and self.fields.uncertainty is not None and out.var is not None:
             with torch.no_grad():
                 v = self.fields.variance(x, feats, S.var_cap(self.cfg, self.step_i))
-            w = L.adaptive_weights(v, lc.mu, lc.eta, lc.k, lc.tau, ref=out["var"])
+            w = L.adaptive_weights(v, lc.mu, lc.eta, lc.k, lc.tau, ref=out.var)
         return L.smoothness(n0, F.normalize(g1, dim=-1), w, lc.smooth_form)
 
     def step(self) -> dict[str, Any]:
@@ -239,22 +239,22 @@ class Trainer:
             self.nan_run = 0
             with torch.no_grad():
                 sel = batch["mask"] if self.rgb_in_mask else slice(None)
-                rec["psnr"] = L.psnr(out["rgb"].detach()[sel], batch["rgb"][sel])
+                rec["psnr"] = L.psnr(out.rgb.detach()[sel], batch["rgb"][sel])
         rec["loss"] = float(total.detach())
         rec.update({k: float(v.detach()) for k, v in parts.items()})
         rec.update({f"lr_{k}": v for k, v in lrs.items()})
         rec["s_bound"] = st.s_bound if math.isfinite(st.s_bound) else None
-        rec["s_mean"] = float(out["scale"].detach().mean())
-        if "mc_share" in out:
-            rec["mc_share"] = float(out["mc_share"])  # share of samples with per-draw Monte Carlo colours
-        if "s_free" in out:
-            rec["s_free"] = float(out["s_free"])  # share of samples with s_u below the bound (phi_s has gradient)
-        rec["acc_mean"] = float(out["acc"].detach().mean())
-        if st.var_cap > 0 and out["var"] is not None:
+        rec["s_mean"] = float(out.scale.detach().mean())
+        if out.mc_share is not None:
+            rec["mc_share"] = float(out.mc_share)  # share of samples with per-draw Monte Carlo colours
+        if out.s_free is not None:
+            rec["s_free"] = float(out.s_free)  # share of samples with s_u below the bound (phi_s has gradient)
+        rec["acc_mean"] = float(out.acc.detach().mean())
+        if st.var_cap > 0 and out.var is not None:
             rec["var_cap"] = st.var_cap
-            rec["var_raw_mean"] = float(out["var_raw_mean"])
-        if out["var"] is not None:
-            rec["var_mean"] = float(out["var"].detach().mean())
+            rec["var_raw_mean"] = float(out.var_raw_mean)
+        if out.var is not None:
+            rec["var_mean"] = float(out.var.detach().mean())
         self.step_i += 1
         return rec
 
@@ -273,8 +273,8 @@ class Trainer:
             out = render_rays(self.fields, rays["o"][sl], rays["d"][sl], rays["near"][sl], rays["far"][sl], None, st,
                               self.cfg, self.data.bg_color)
             for k in keys:
-                if k in out:
-                    acc[k].append(out[k])
+                if getattr(out, k) is not None:
+                    acc[k].append(getattr(out, k))
             if on_chunk is not None:
                 on_chunk(min(n, i + self.cfg.train.chunk), n)
         res = {k: torch.cat(v).reshape(H, W, -1).squeeze(-1).cpu().numpy() for k, v in acc.items() if v}
