@@ -1,5 +1,5 @@
 """Profiles and presets as data: each is a mapping of dotted config keys to values plus one line saying what
-it is. `train.config.resolve_config` applies profile -> preset (its base first) -> config file -> --set,
+it is. `method.config.resolve_config` applies profile -> preset (its base first) -> config file -> --set,
 all through the one setter, so adding a variant is one `register_preset` call and the CLI's choices and
 help come from here. Pure data: `neudon --help` imports it without torch.
 """

@@ -110,7 +110,7 @@ def test_uncertainty_positive_with_floor():
 def test_indoor_init_sphere_encloses_every_camera():
     """Cameras that start on the solid side never free themselves (the built-in room's old failure)."""
     from neudon_core.fields.fieldset import FieldSet
-    from neudon_core.train.config import resolve_config
+    from neudon_core.method.config import resolve_config
 
     cfg = resolve_config("baseline", "cpu")  # 64-wide: the noisiest init
     gen = torch.Generator().manual_seed(3)

@@ -17,9 +17,9 @@ from neudon_core.runs import checkpoint_path
 from neudon_core.scene.model import Scene
 from neudon_core.train import config_diff, fit, resolve_config
 from neudon_core.train import trainer as trainer_mod
-from neudon_core.train.checkpoint import load_checkpoint, load_surface_field
-from neudon_core.train.config import PRESETS
-from neudon_core.train.stages import stage_settings, switch_step
+from neudon_core.checkpoint import load_checkpoint, load_surface_field
+from neudon_core.method.config import PRESETS
+from neudon_core.method.stages import stage_settings, switch_step
 from neudon_core.train.trainer import Trainer
 
 from conftest import TINY
@@ -244,8 +244,8 @@ def test_fit_rejects_a_missing_scene(tmp_path):
 
 
 def test_bias_weight_by_kind_and_profile():
-    from neudon_core.train import schedules as S
-    from neudon_core.train.config import resolve_config
+    from neudon_core.method import schedules as S
+    from neudon_core.method.config import resolve_config
 
     paper, cpu = resolve_config("neudonatello", "paper"), resolve_config("neudonatello", "cpu")
     end = int(paper.loss.bias_ramp_frac * paper.train.iters)
@@ -258,8 +258,8 @@ def test_bias_weight_by_kind_and_profile():
 
 
 def test_curvature_weight_follows_neuralangelo_schedule():
-    from neudon_core.train import schedules as S
-    from neudon_core.train.config import resolve_config
+    from neudon_core.method import schedules as S
+    from neudon_core.method.config import resolve_config
 
     cfg = resolve_config("neuralangelo", "cpu")
     w0, it = cfg.loss.curvature, cfg.train.iters
@@ -278,7 +278,7 @@ def test_curvature_weight_follows_neuralangelo_schedule():
 
 
 def test_config_file_reproduces_a_run_and_takes_yaml(tmp_path):
-    from neudon_core.train.config import Config, load_config_file
+    from neudon_core.method.config import Config, load_config_file
 
     saved = resolve_config("baseline", "cpu", 123, ["loss.nll=0.02", "proposal.samples=32,16"])
     (tmp_path / "config.json").write_text(json.dumps(saved.to_dict()))
@@ -309,7 +309,7 @@ def test_mask_rays_draws_that_share_inside_the_masks(tiny_scene):
 
 def test_a_finished_run_can_be_extended(tiny_scene, tmp_path):
     """fit --resume --iters N on a finished run: it goes on from its step, stage 2 stays stage 2."""
-    from neudon_core.train.stages import stage_at
+    from neudon_core.method.stages import stage_at
     from neudon_core.train.trainer import extended_config
 
     run = tmp_path / "run"

@@ -11,17 +11,15 @@ from conftest import REPO
 CORE = REPO / "neudon_core"
 LAYERS = [
     {"errors", "atomic", "progress", "memory", "device", "presets", "runs", "raycast", "__init__"},
-    {"scene", "fields", "optim"},
-    {"render"},
+    {"scene", "fields", "method", "optim"},
+    {"render", "checkpoint"},
     {"train", "mesh", "evaluate"},
     {"report"},
     {"pipeline"},
     {"demo", "bench"},
 ]
 APART = {frozenset(p) for p in (("demo", "bench"), ("mesh", "train"), ("evaluate", "train"))}
-# Known crossings, still to be moved (issue 20): loading a trained field for meshing and for the SDF-on-GT
-# check goes through train.checkpoint. The test fails when one disappears too, so this list stays true.
-KNOWN = {("mesh", "train"), ("evaluate", "train")}
+KNOWN: set[tuple[str, str]] = set()  # crossings still to move (none since the run config moved below training)
 
 
 def layer_of(pkg: str) -> int:

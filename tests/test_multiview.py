@@ -93,7 +93,7 @@ def test_occluded_source_view_is_masked():
 def test_geo_neus_and_neuralwarp_presets_train_with_their_terms(tmp_path):
     from neudon_core.scene.synthetic import generate_scene
     from neudon_core.train import fit
-    from neudon_core.train.config import resolve_config
+    from neudon_core.method.config import resolve_config
 
     import trimesh
 

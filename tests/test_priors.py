@@ -10,7 +10,7 @@ import torch
 
 from neudon_core.errors import ConfigError
 from neudon_core.train import losses as L
-from neudon_core.train.config import prior_overrides, resolve_config, used_priors
+from neudon_core.method.config import prior_overrides, resolve_config, used_priors
 
 
 def test_scale_shift_invariant_loss_is_zero_for_an_affine_copy_per_image():

@@ -10,11 +10,11 @@ import pytest
 import torch
 from torch import nn
 
+from neudon_core.method import schedules as S
+from neudon_core.method.stages import switch_step
 from neudon_core.render.renderer import RenderState, render_rays
 from neudon_core.scene.model import Scene
 from neudon_core.train import resolve_config
-from neudon_core.train import schedules as S
-from neudon_core.train.stages import switch_step
 from neudon_core.train.trainer import Trainer
 
 from conftest import TINY

@@ -24,7 +24,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     ) -> None:
         from neudon_core.errors import ConfigError
         from neudon_core.report.sdf_slice import save_sdf_slice
-        from neudon_core.train.checkpoint import load_surface_field
+        from neudon_core.checkpoint import load_surface_field
 
         if not -1.0 <= at <= 1.0 or res < 16 or clip <= 0:
             raise ConfigError("--at must be in [-1, 1], --res at least 16 and --clip positive")

@@ -25,7 +25,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     ) -> None:
         from neudon_core.atomic import write_json
         from neudon_core.bench.step import bench_step
-        from neudon_core.train.config import resolve_config
+        from neudon_core.method.config import resolve_config
 
         pre = [p.strip() for p in presets.split(",") if p.strip()]
         pro = [p.strip() for p in profiles.split(",") if p.strip()]

@@ -52,11 +52,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 raise ConfigError(f"--downscale must be a positive integer, got {downscale}")
             set_ = [*set_, f"train.downscale={downscale}"]
         if eval_ is not None:
-            from neudon_core.train.config import eval_overrides
+            from neudon_core.method.config import eval_overrides
 
             set_ = [*eval_overrides(eval_), *set_]
         if priors is not None:
-            from neudon_core.train.config import prior_overrides
+            from neudon_core.method.config import prior_overrides
 
             set_ = [*prior_overrides(priors), *set_]
 
@@ -64,7 +64,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         run_dir = out or Path("runs") / f"{scene.resolve().name}-{preset or 'neudonatello'}"
         file_values = None
         if config is not None:
-            from neudon_core.train.config import load_config_file
+            from neudon_core.method.config import load_config_file
 
             file_values = load_config_file(config)
             preset = preset or file_values.get("preset")
@@ -78,7 +78,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         if show_config:
             import json
 
-            from neudon_core.train.config import Config
+            from neudon_core.method.config import Config
 
             if cfg is None:  # --resume alone: the run's own config
                 from neudon_core.errors import InputError

@@ -65,7 +65,7 @@ def grid_config(size: str):
 
     if size == "paper":
         return HashGridConfig.paper()
-    from neudon_core.train.config import resolve_config
+    from neudon_core.method.config import resolve_config
 
     return resolve_config("neudonatello", "cpu").grid  # the cpu profile's geometry grid (neudon_core.presets)
 

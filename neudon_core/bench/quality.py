@@ -88,7 +88,7 @@ class Entry:
 
 def plan(cfg: QualityBenchConfig) -> list[Entry]:
     """All entries, each once (the sweep's N_mc equal to the default is the `neudonatello` entry itself)."""
-    from ..train.config import resolve_config
+    from ..method.config import resolve_config
 
     default_nmc = resolve_config("neudonatello", cfg.profile).render.n_mc
     out: dict[str, Entry] = {}
@@ -107,7 +107,7 @@ def plan(cfg: QualityBenchConfig) -> list[Entry]:
 
 
 def entry_config(cfg: QualityBenchConfig, e: Entry):
-    from ..train.config import resolve_config
+    from ..method.config import resolve_config
 
     ov = list(cfg.overrides) + ([f"render.n_mc={e.n_mc}"] if e.n_mc is not None else [])
     ov += [f"train.seed={e.train_seed}"] if e.train_seed else []
@@ -227,7 +227,7 @@ def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, A
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "bench-signature.json", sig)
     from ..pipeline import THRESHOLDS
-    from ..train.config import used_priors
+    from ..method.config import used_priors
 
     world = world_thresholds(e.scene, scene_dir)
     r = fit_mesh_eval(scene_dir, run_dir, tcfg, res=cfg.res, device=cfg.device,

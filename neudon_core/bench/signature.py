@@ -11,7 +11,7 @@ from typing import Any
 
 
 def same_train_config(old: dict[str, Any], new: dict[str, Any]) -> bool:
-    from ..train.config import Config, _flatten
+    from ..method.config import Config, _flatten
 
     o, n = _flatten(old), _flatten(new)
     base = _flatten(Config().to_dict())

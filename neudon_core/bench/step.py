@@ -36,8 +36,8 @@ def time_steps(scene_dir: str, preset: str, profile: str, steps: int = 10, warmu
 
     from ..device import pick_device
     from ..scene.model import Scene
-    from ..train.config import resolve_config
-    from ..train.stages import switch_step
+    from ..method.config import resolve_config
+    from ..method.stages import switch_step
     from ..train.trainer import Trainer
 
     dev = pick_device(device)

@@ -91,9 +91,9 @@ def run_uncertainty_bench(cfg: UncertaintyBenchConfig) -> dict[str, Any]:
     from ..evaluate.run_folder import run_scene, variance_of
     from ..evaluate.sparsification import distances_to_surface
     from ..evaluate.surfaces import load_surface
-    from ..train.checkpoint import load_fields
+    from ..checkpoint import load_fields
     from ..train.losses import adaptive_weights
-    from ..train.schedules import s_bound
+    from ..method.schedules import s_bound
 
     run_dir = runs.check_run(cfg.run)
     mesh_path = run_dir / runs.MESH
@@ -168,7 +168,7 @@ def _views(run_dir: Path, scene, tcfg, gt, cfg: UncertaintyBenchConfig, out: Pat
     from ..train.trainer import Trainer
 
     tr = Trainer(scene, tcfg, torch.device("cpu"))
-    from ..train.checkpoint import load_checkpoint
+    from ..checkpoint import load_checkpoint
 
     ck = load_checkpoint(runs.checkpoint_path(run_dir), "cpu")
     tr.fields.load_state_dict(ck["fields"])

@@ -25,7 +25,7 @@ PANEL_FILES = {
 def render_held_out(run_dir: str | Path, frame_index: int | None = None, width: int = 0, device: str | None = None) -> tuple[int, dict[str, np.ndarray]]:
     """(frame index, the trainer's render_image() maps) of a held-out frame of a trained run."""
     from ..device import pick_device
-    from ..train.checkpoint import load_fields
+    from ..checkpoint import load_fields
     from ..train.trainer import Trainer
 
     fields, cfg, scene, ck = load_fields(run_dir, device)
@@ -34,7 +34,7 @@ def render_held_out(run_dir: str | Path, frame_index: int | None = None, width: 
     trainer.fields.load_state_dict(fields.state_dict())
     trainer.fields.eval()
     trainer.step_i = int(ck["step"])
-    from ..train.stages import stage_at
+    from ..method.stages import stage_at
 
     trainer.apply_stage(stage_at(cfg, trainer.step_i))
     if frame_index is None:

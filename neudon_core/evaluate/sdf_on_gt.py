@@ -29,7 +29,7 @@ def sdf_on_gt(run_dir: str | Path, n_points: int = 10_000, seed: int = 0, device
     import trimesh
 
     from ..scene.synthetic import load_gt_mesh
-    from ..train.checkpoint import load_surface_field
+    from ..checkpoint import load_surface_field
 
     surface, scene = load_surface_field(run_dir, device)
     gt_path = scene.gt_mesh_path()

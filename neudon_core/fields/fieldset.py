@@ -37,7 +37,7 @@ def init_radius(m, camera_centers) -> float:
 
 class FieldSet(nn.Module):
     def __init__(self, cfg, n_images: int, scene_kind: str, camera_centers=None, final_var_cap: float = 0.0):
-        """`final_var_cap`: the bound on beta_f^2 at the end of the run (train.schedules.var_cap), used where no
+        """`final_var_cap`: the bound on beta_f^2 at the end of the run (method.schedules.var_cap), used where no
         step's cap is given (meshes); 0 = unbounded."""
         super().__init__()
         g, m, p = cfg.grid, cfg.model, cfg.proposal

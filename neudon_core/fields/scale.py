@@ -1,6 +1,6 @@
 """Scale network phi_s: the uncertainty-aware density scale s_u (sec. 3.4, eq. 10).
 
-s = min(s_u, bound(step)): the bound falls from infinity in each stage (train.schedules.s_bound), so phi_s
+s = min(s_u, bound(step)): the bound falls from infinity in each stage (method.schedules.s_bound), so phi_s
 is free early in a stage and every surface still sharpens by its end.
 `conditioning` gives the ablations: "position" (z), "position+direction" (z, d),
 "position+direction+uncertainty" (z, d, beta_f^2, the default); "global" is one learnable scalar (VolSDF/NeuS).

@@ -16,7 +16,7 @@ def load_run_field(run_dir: str | Path, device: torch.device) -> tuple[Any, Any]
     """(field, scene) of a run folder; clear one-line errors for a missing folder or checkpoint."""
     run_dir = check_run(run_dir)
     try:
-        from ..train.checkpoint import load_surface_field
+        from ..checkpoint import load_surface_field
     except ImportError as e:
         raise InputError(f"{run_dir}: cannot load the trained model: this version has no checkpoint loader ({e})") from None
     return load_surface_field(run_dir, device)

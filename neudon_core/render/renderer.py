@@ -19,12 +19,12 @@ from ..fields.geometry import TETRA_STENCIL, stencil_grad
 
 @dataclass
 class RenderState:
-    """What changes with the step and the stage (see train.stages)."""
+    """What changes with the step and the stage (see method.stages)."""
 
     stage: int = 1
     density: str = "volsdf"
     grad_mode: str = "numerical"
-    s_bound: float = float("inf")  # upper bound of the scale this step (train.schedules.s_bound)
+    s_bound: float = float("inf")  # upper bound of the scale this step (method.schedules.s_bound)
     mc: bool = False  # Monte Carlo colour variance (NLL)
     training: bool = True
     num_step_max: float = 0.1

@@ -24,14 +24,14 @@ from ..progress import console, make_progress
 from ..render.renderer import RenderOutput, RenderState, render_rays
 from ..scene.model import Scene
 from . import losses as L
-from . import schedules as S
+from ..method import schedules as S
 from .backgrounds import resolve_background
 from .health import HealthCheck
 from .multiview import MultiViewTerms, surface_crossing
-from .checkpoint import check_same_config, load_checkpoint, save_checkpoint, set_rng_state
-from .config import Config
+from ..checkpoint import check_same_config, load_checkpoint, save_checkpoint, set_rng_state
+from ..method.config import Config
 from .data import RaySource, image_rays
-from .stages import stage_at, stage_settings
+from ..method.stages import stage_at, stage_settings
 
 
 @dataclass
@@ -426,7 +426,7 @@ def _check_no_other_run(run_dir: Path) -> None:
 def _write_info(run_dir: Path, scene: Scene, cfg: Config, step: int, status: str, **extra) -> None:
     info = {"scene": str(Path(scene.root).resolve()), "scene_sha256": scene_hash(scene), "preset": cfg.preset,
             "profile": cfg.profile, "step": step, "iters": cfg.train.iters, "status": status, **extra}
-    from .config import used_priors
+    from ..method.config import used_priors
 
     priors = used_priors(cfg)
     if priors:

@@ -8,10 +8,10 @@ from typing import Any
 
 import torch
 
-from ..atomic import write_with
-from ..errors import ConfigError, InputError
-from ..runs import CONFIG, RUN_INFO, check_run, checkpoint_path, read_run_info
-from .config import Config, config_diff
+from .atomic import write_with
+from .errors import ConfigError, InputError
+from .runs import CONFIG, RUN_INFO, check_run, checkpoint_path, read_run_info
+from .method.config import Config, config_diff
 
 
 def rng_state() -> dict[str, Any]:
@@ -113,10 +113,10 @@ class TrainedSurface:
 
 def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     """-> (fields, config, scene, checkpoint dict) of a run folder."""
-    from ..device import pick_device
-    from ..fields.fieldset import FieldSet
-    from ..scene.model import Scene
-    from .schedules import var_cap
+    from .device import pick_device
+    from .fields.fieldset import FieldSet
+    from .scene.model import Scene
+    from .method.schedules import var_cap
 
     run_dir = check_run(run_dir)
     dev = pick_device(None if device is None else str(device))
