@@ -8,8 +8,11 @@ checkpoints save one first).
 from __future__ import annotations
 
 import importlib
+import os
 import pkgutil
 import sys
+import traceback
+from pathlib import Path
 
 import typer
 
@@ -18,11 +21,14 @@ try:  # typer >= 0.20 vendors click
 except ImportError:  # pragma: no cover
     from click import exceptions as _click
 
+from rich.markup import escape
+
 from neudon_cli import commands
 from neudon_core.errors import NeudonError
 from neudon_core.progress import console
 
 IO_EXIT = 3  # an OSError: the input was fine, the file system refused (README: exit codes)
+INTERNAL_EXIT = 70  # a bug in neudon (BSD sysexits' EX_SOFTWARE)
 
 # Order fixes the order in `neudon --help`; any further module in commands/ is registered after these.
 _ORDER = ("prepare", "fit", "mesh", "evaluate", "demo")
@@ -63,11 +69,34 @@ def build_app() -> typer.Typer:
 app = build_app()
 
 
+def _one_line(text: str) -> str:
+    """Control characters and undecodable bytes of a file name shown as escapes: the error stays one line."""
+    text = "".join(ch if ch.isprintable() else ch.encode("unicode_escape", "backslashreplace").decode("ascii")
+                   for ch in text)
+    return escape(text)  # and no [...] in a message is taken for rich markup
+
+
 def main() -> None:
+    try:
+        _main()
+    except Exception as e:  # a bug, not bad input: still one line, with where it happened
+        if os.environ.get("NEUDON_TRACEBACK"):
+            raise
+        tb = traceback.extract_tb(e.__traceback__)
+        where = next((f for f in reversed(tb) if "neudon" in f.filename), tb[-1] if tb else None)
+        at = f" at {Path(where.filename).name}:{where.lineno}" if where is not None else ""
+        msg = _one_line(str(e))[:200]
+        console.print(f"[bold red]error:[/] internal error ({type(e).__name__}: {msg}){at}; this is a bug in neudon, "
+                      "please report it with the command (NEUDON_TRACEBACK=1 shows the traceback)",
+                      highlight=False, soft_wrap=True, markup=True)
+        sys.exit(INTERNAL_EXIT)
+
+
+def _main() -> None:
     try:
         app(standalone_mode=False)
     except NeudonError as e:
-        console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        console.print(f"[bold red]error:[/] {_one_line(str(e))}", highlight=False, soft_wrap=True)
         sys.exit(e.exit_code)
     except MemoryError:
         console.print("[bold red]error:[/] out of memory; lower what this command holds at once (fit: --downscale, "
@@ -85,7 +114,7 @@ def main() -> None:
     except OSError as e:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         what = e.strerror or str(e) if where else str(e)
-        console.print(f"[bold red]error:[/] {where}{what}", highlight=False, soft_wrap=True)
+        console.print(f"[bold red]error:[/] {_one_line(where + str(what))}", highlight=False, soft_wrap=True)
         sys.exit(IO_EXIT)
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]")

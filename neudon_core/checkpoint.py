@@ -123,7 +123,7 @@ def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     info = read_run_info(run_dir)
     try:
         cfg = Config.from_dict(json.loads((run_dir / CONFIG).read_text()))
-    except (OSError, ValueError, TypeError, KeyError) as e:
+    except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
         raise InputError(f"{run_dir / CONFIG}: unreadable config ({type(e).__name__}: {str(e)[:100]})") from None
     if not isinstance(info.get("scene"), str):
         raise InputError(f"{run_dir / RUN_INFO}: names no scene (\"scene\": the scene folder it was trained on)")

@@ -50,7 +50,7 @@ def read_run_info(run_dir: str | Path) -> dict[str, Any]:
     p = Path(run_dir) / RUN_INFO
     try:
         info = json.loads(p.read_text())
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, RecursionError) as e:
         raise InputError(f"{p}: unreadable run info ({e})") from None
     if not isinstance(info, dict):
         raise InputError(f"{p}: unreadable run info (not a JSON object)")

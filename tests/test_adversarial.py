@@ -374,3 +374,152 @@ def test_mesh_refuses_a_write_the_disk_cannot_hold(tmp_path, monkeypatch, capsys
     lines = [ln for ln in err.splitlines() if ln.startswith("error")]  # (the progress bars above it)
     assert e.value.code == 3 and len(lines) == 1 and str(out) in lines[0] and "KiB" in lines[0], err
     assert "Traceback" not in err and out.read_bytes() == b"ply\ncomment neudon mesh old\nend_header\n"
+
+
+# ---- a second adversarial walk (2026-12-17): ~390 cases, these broke the one-line promise ---------------------
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda d: d.update(frames=json.loads("[" * 50000 + "]" * 50000)), "nested too deeply"),
+    (lambda d: d.update(ply_file_path=5), "ply_file_path"),
+    (lambda d: d.update(ply_file_path="../../outside.ply"), "leaves its folder"),
+    (lambda d: d["frames"][1]["transform_matrix"][0].__setitem__(3, 10**400), "pose is not"),
+    (lambda d: d["frames"][1]["transform_matrix"][0].__setitem__(3, 1e200), "implausibly large"),
+    (lambda d: (d.pop("fl_x"), d.update(camera_angle_x=0.0)), "field of view"),
+    (lambda d: d.update(fl_x=1e-300), "implausible focal length"),
+    (lambda d: d.update(cx=1e300), "implausible principal point"),
+    (lambda d: d["frames"][0].update(file_path="0\n.png"), "control characters"),
+])
+def test_transforms_edits_of_the_second_walk_are_one_line(tmp_path, monkeypatch, capsys, edit, needle):
+    js = transforms(tmp_path / "ds")
+    d = json.loads(js.read_text())
+    if "nested" in needle:  # json.dumps itself recurses: write the deep list as text
+        js.write_text(js.read_text().replace('"frames": [', '"frames": [' + "[" * 50000 + "]" * 50000 + ", ", 1))
+    else:
+        edit(d)
+        js.write_text(json.dumps(d))
+    before = snapshot(tmp_path)
+    msg = one_line(run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert needle in msg and "\n" not in msg
+    assert snapshot(tmp_path) == before and not (tmp_path / "s").exists()
+
+
+def test_an_empty_depth_map_is_one_line(tmp_path, monkeypatch, capsys):
+    js = transforms(tmp_path / "ds")
+    d = json.loads(js.read_text())
+    np.save(tmp_path / "ds" / "d.npy", np.zeros((0, 0), np.float32))
+    for fr in d["frames"]:
+        fr["depth_file_path"] = "d.npy"
+    js.write_text(json.dumps(d))
+    msg = one_line(run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert "d.npy" in msg and "empty" in msg
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda d: d["frames"][0].update(mask=5), '"mask" must be a file name'),
+    (lambda d: d["frames"][0].update(depth=["a"]), '"depth" must be a file name'),
+    (lambda d: d.update(gt_mesh=5), '"gt_mesh" must be a file name'),
+    (lambda d: d.update(points=5), '"points" must be a file name'),
+    (lambda d: d["frames"][0].update(width=float("inf")), "malformed scene"),
+    (lambda d: d["frames"][0].update(fx=1e-300), "implausible focal length"),
+    (lambda d: d["frames"][0]["c2w"][0].__setitem__(3, 1e300), "implausibly far out"),
+    (lambda d: d["normalization"].update(center=[1e300, 0, 0]), "implausibly far out"),
+])
+def test_hand_edited_scene_files_of_the_second_walk_are_one_line(tiny_scene, tmp_path, monkeypatch, capsys, edit,
+                                                                   needle):
+    import shutil
+
+    scene = tmp_path / "scene"
+    shutil.copytree(tiny_scene, scene)
+    d = json.loads((scene / "scene.json").read_text())
+    edit(d)
+    (scene / "scene.json").write_text(json.dumps(d))
+    msg = one_line(run_cli(["fit", scene, "-o", tmp_path / "r", "-n", "2"], monkeypatch, capsys))
+    assert "scene.json" in msg and needle in msg
+    assert not (tmp_path / "r").exists()
+
+
+def test_fit_refuses_a_nan_option_a_scene_folder_and_a_folder_of_other_files(tiny_scene, tmp_path, monkeypatch,
+                                                                              capsys):
+    before = snapshot(tiny_scene)
+    args = ["-n", "2", "--eval", "none", "--no-tensorboard"]
+    msg = one_line(run_cli(["fit", tiny_scene, "-o", tmp_path / "r", *args, "--set", "schedule.lr=nan"], monkeypatch, capsys))
+    assert "schedule.lr must be a finite number" in msg
+    assert "would hold the scene" in one_line(run_cli(["fit", tiny_scene, "-o", tiny_scene, *args], monkeypatch, capsys))
+    assert "would hold the scene" in one_line(run_cli(["fit", tiny_scene, "-o", tiny_scene.parent, *args], monkeypatch, capsys))
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "notes.txt").write_text("mine")
+    assert "holds no neudon run" in one_line(run_cli(["fit", tiny_scene, "-o", user, *args], monkeypatch, capsys))
+    assert snapshot(tiny_scene) == before and [p.name for p in user.iterdir()] == ["notes.txt"]
+
+
+def test_a_damaged_log_line_does_not_stop_a_resume(tiny_scene, tmp_path, monkeypatch, capsys):
+    run = tmp_path / "r"
+    args = ["--eval", "none", "--no-tensorboard"]
+    assert run_cli(["fit", tiny_scene, "-o", run, "-n", "4", *args], monkeypatch, capsys)[0] == 0
+    with open(run / "log.jsonl", "ab") as fh:
+        fh.write(b"\xff{not json\n[1, 2]\n")
+    rc, err = run_cli(["fit", tiny_scene, "-o", run, "--resume", "-n", "6"], monkeypatch, capsys)
+    assert rc == 0 and "Traceback" not in err, err
+    recs = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert all(isinstance(r, dict) for r in recs) and recs[-1]["step"] == 6
+
+
+def test_eval_reads_an_ascii_ply_and_refuses_an_absurd_density(tmp_path, monkeypatch, capsys):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    mesh.export(tmp_path / "mesh.ply")
+    mesh.export(tmp_path / "ref.ply", encoding="ascii")
+    rc, out = run_cli(["eval", tmp_path / "mesh.ply", "--gt", tmp_path / "ref.ply", "--no-ply", "-o", tmp_path / "ev"],
+                      monkeypatch, capsys, stdout=True)
+    assert rc == 0 and json.loads((tmp_path / "ev" / "metrics.json").read_text())["geometry"]["f1"] > 0.99
+    rc, err = run_cli(["eval", tmp_path / "mesh.ply", "--gt", tmp_path / "ref.ply", "--density", "1e30",
+                       "-o", tmp_path / "ev2"], monkeypatch, capsys)
+    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]  # after the threshold's info line
+    assert rc == 2 and len(errors) == 1 and "lower --density" in errors[0] and "Traceback" not in err
+
+
+def test_prepare_options_and_a_dangling_output_link_are_one_line(tmp_path, monkeypatch, capsys):
+    js = transforms(tmp_path / "ds")
+    assert "--min-registered" in one_line(run_cli(["prepare", tmp_path / "ds", "-o", tmp_path / "s", "--min-registered",
+                                                   "nan"], monkeypatch, capsys))
+    assert "--radius" in one_line(run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s", "--radius",
+                                           "1e-300"], monkeypatch, capsys))
+    (tmp_path / "link").symlink_to(tmp_path / "nowhere" / "x")
+    msg = one_line(run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "link"], monkeypatch, capsys))
+    assert "link" in msg and ".neudon-stage" not in msg
+
+
+def test_a_failure_inside_a_staged_scene_names_the_output_folder(tmp_path, monkeypatch, capsys):
+    js = transforms(tmp_path / "ds")
+    d = json.loads(js.read_text())
+    for fr in d["frames"]:
+        fr["split"] = "test"  # every frame held out: found when the staged scene is validated
+    js.write_text(json.dumps(d))
+    msg = one_line(run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert ".neudon-stage" not in msg and str(tmp_path / "s") in msg
+
+
+def test_a_bug_is_one_line_with_where_it_happened(tmp_path, monkeypatch, capsys):
+    import neudon_core.scene.readers as readers
+
+    def broken(*a, **k):
+        return 1 / 0
+
+    monkeypatch.setattr(readers, "read_scene", broken)
+    js = transforms(tmp_path / "ds")
+    msg = one_line(run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s"], monkeypatch, capsys), code=70)
+    assert "internal error (ZeroDivisionError" in msg and " at prepare.py:" in msg and "NEUDON_TRACEBACK" in msg
+
+
+def test_image_names_that_are_not_utf8_are_refused_before_sfm(tmp_path, monkeypatch, capsys):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        name = os.fsdecode(b"\xff%d.png" % i) if i == 2 else f"{i}.png"
+        ok, buf = cv2.imencode(".png", rng.integers(0, 255, (H, W, 3), dtype=np.uint8))
+        (folder / name).write_bytes(buf.tobytes())
+    msg = one_line(run_cli(["prepare", folder, "-o", tmp_path / "s"], monkeypatch, capsys))
+    assert "not valid UTF-8" in msg and "\\udcff2.png" in msg

@@ -59,8 +59,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from neudon_core.evaluate.run_folder import Evaluation, evaluate_mesh_pair, evaluate_run, tnt_log_for_run
         from neudon_core.evaluate.surfaces import check_surface, load_surface
 
-        if n_points is not None and n_points <= 0:
-            raise InputError(f"--n-points: must be > 0, got {n_points}")
+        if n_points is not None and not 0 < n_points <= 50_000_000:
+            raise InputError(f"--n-points: must be in 1..50,000,000, got {n_points}")
         thresholds = list(threshold or [])
         if out is not None:
             report.check_report_dir(out, force)  # before minutes of evaluation

@@ -86,7 +86,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
                 try:
                     cfg = Config.from_dict(json.loads((run_dir / CONFIG).read_text()))
-                except (OSError, ValueError) as e:
+                except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
                     raise InputError(f"{run_dir / CONFIG}: cannot read the run's config ({type(e).__name__})") from None
             print(json.dumps(cfg.to_dict(), indent=2))
             return

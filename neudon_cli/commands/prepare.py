@@ -125,6 +125,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from neudon_core.errors import ConfigError
         from neudon_core.scene.model import BACKGROUND_MODELS
 
+        if not 0.0 <= min_registered <= 1.0:  # NaN fails too
+            raise ConfigError(f"--min-registered must be a share in [0, 1], got {min_registered}")
+        if radius is not None and not 1e-6 <= radius <= 1e6:
+            raise ConfigError(f"--radius must be in [1e-6, 1e6] world units, got {radius:g}")
         if bg_model is not None and bg_model not in BACKGROUND_MODELS:
             raise ConfigError(f"--bg-model must be one of {', '.join(BACKGROUND_MODELS)}, got {bg_model!r}")
         c3 = _triple(center, "--center")

@@ -16,6 +16,7 @@ from ..errors import InputError
 from ..progress import console
 
 DEFAULT_N_POINTS = 200_000  # per side; enough for 3-digit F1 on an object (see `neudon bench eval`)
+MAX_SAMPLE_POINTS = 50_000_000  # 1.2 GB of float64 points per side: more is a typo in --density
 
 
 @dataclass
@@ -86,10 +87,15 @@ def load_surface(path: str | Path, role: str = "mesh") -> Surface:
     raw = getattr(obj, "metadata", {}).get("_ply_raw") if hasattr(obj, "metadata") else None
     if raw and "vertex" in raw:
         data = raw["vertex"].get("data")
-        if data is not None and data.dtype.names:
-            for n in data.dtype.names:
-                if n not in ("x", "y", "z") and data[n].ndim == 1:
-                    props[n] = np.asarray(data[n])
+        if isinstance(data, dict):  # trimesh's ASCII PLY reader: one array per property
+            cols = {n: np.asarray(v) for n, v in data.items()}
+        elif data is not None and data.dtype.names:
+            cols = {n: np.asarray(data[n]) for n in data.dtype.names}
+        else:
+            cols = {}
+        for n, col in cols.items():
+            if n not in ("x", "y", "z") and col.ndim == 1:
+                props[n] = col
     if isinstance(obj, trimesh.Trimesh):
         surf = Surface(np.asarray(obj.vertices, dtype=np.float64), np.asarray(obj.faces, dtype=np.int64), props, path)
     elif isinstance(obj, trimesh.PointCloud):
@@ -154,7 +160,11 @@ def sample_points(surf: Surface, n_points: int | None = None, density: float | N
     if density is not None:
         if density <= 0:
             raise InputError(f"{surf.name}: sampling density must be > 0, got {density}")
-        n = int(np.ceil(total * density))
+        n_f = float(np.ceil(total * density))
+        if not n_f <= MAX_SAMPLE_POINTS:
+            raise InputError(f"{surf.name}: density {density:g} would sample {n_f:.3g} points on its area "
+                             f"{total:.4g} (at most {MAX_SAMPLE_POINTS:,}); lower --density")
+        n = int(n_f)
     else:
         n = int(n_points if n_points is not None else DEFAULT_N_POINTS)
     if n <= 0:

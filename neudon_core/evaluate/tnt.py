@@ -126,7 +126,7 @@ def read_crop_volume(path: str | Path):
     path = Path(path)
     try:
         d = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (OSError, ValueError, RecursionError) as e:
         raise InputError(f"{path}: unreadable crop volume ({e})") from None
     need = ("bounding_polygon", "orthogonal_axis", "axis_min", "axis_max")
     missing = [k for k in need if not isinstance(d, dict) or k not in d]

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -296,6 +297,10 @@ def resolve_config(preset: str = "neudonatello", profile: str | None = None, ite
 
 def validate_config(cfg: Config) -> None:
     from ..fields.scale import CONDITIONINGS
+
+    for key, v in _flatten(cfg.to_dict()).items():  # a NaN learning rate would surface as NaNs in training
+        if any(isinstance(x, float) and not math.isfinite(x) for x in (v if isinstance(v, (list, tuple)) else [v])):
+            raise ConfigError(f"{key} must be a finite number, got {v}")
 
     if cfg.model.scale_conditioning not in CONDITIONINGS:
         raise ConfigError(f"model.scale_conditioning must be one of {', '.join(CONDITIONINGS)}")

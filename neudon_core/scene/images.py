@@ -18,6 +18,7 @@ def is_image_file(p: Path) -> bool:
 def _imread(path: Path, flags: int) -> np.ndarray:
     import cv2
 
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # a bad file is our one-line error, not libpng's
     if not path.is_file():
         raise InputError(f"{path}: image file is missing")
     data = np.fromfile(str(path), dtype=np.uint8)
@@ -133,6 +134,8 @@ def read_source_depth(path: Path, unit: float) -> np.ndarray:
         d = d[..., 0]
     if d.ndim != 2 or not np.issubdtype(d.dtype, np.number):
         raise InputError(f"{path}: a depth map must be one channel of numbers")
+    if d.size == 0:
+        raise InputError(f"{path}: the depth map is empty ({d.shape[1]}x{d.shape[0]})")
     d = d.astype(np.float64) * float(unit)
     d[~np.isfinite(d) | (d < 0)] = 0.0
     return d.astype(np.float32)

@@ -24,6 +24,9 @@ FORMAT = "neudon-scene"
 VERSION = 1
 SceneKind = Literal["object", "indoor", "outdoor"]
 KINDS = ("object", "indoor", "outdoor")
+MAX_WORLD = 1e9  # |camera position| in world units beyond which a pose is a unit or parsing error
+MAX_NORMALIZED = 1e4  # the same in normalised units (the region of interest is the unit sphere)
+FOCAL_RANGE = (1e-2, 1e3)  # focal length / longest image side: fields of view from ~179 deg to ~0.06 deg
 BACKGROUND_MODELS = ("none", "constant", "nerf++")  # what `fit` puts behind the surface (train.backgrounds)
 
 
@@ -301,6 +304,8 @@ class Scene:
             d = json.loads(sj.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"{sj}: not valid JSON ({e})") from None
+        except RecursionError:
+            raise InputError(f"{sj}: not valid JSON (nested too deeply)") from None
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise InputError(f"{sj}: not a neudon scene file (missing \"format\": \"{FORMAT}\")")
         try:
@@ -314,10 +319,23 @@ class Scene:
                 background=d.get("background"),
                 points=d.get("points"),
             )
-        except (KeyError, TypeError, ValueError) as e:
-            raise InputError(f"{sj}: malformed scene ({type(e).__name__}: {e})") from None
+        except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as e:
+            raise InputError(f"{sj}: malformed scene ({type(e).__name__}: {str(e)[:120]})") from None
         validate(scene, check_files=check_files)
         return scene
+
+
+def check_intrinsics(width: int, height: int, fx: float, fy: float, cx: float, cy: float, where: str) -> None:
+    """Focal lengths and principal point a camera can have; a unit or parsing error is named here, not as NaNs
+    in training (a 1e-300 px focal length renders every ray parallel)."""
+    side = max(width, height)
+    lo, hi = FOCAL_RANGE
+    for name, v in (("fx", fx), ("fy", fy)):
+        if not lo * side <= v <= hi * side:
+            raise InputError(f"{where}: implausible focal length {name} = {v:g} px for a {width}x{height} image "
+                             f"({lo:g} to {hi:g} x the longest side expected; check the units)")
+    if not (-width <= cx <= 2 * width and -height <= cy <= 2 * height):
+        raise InputError(f"{where}: implausible principal point ({cx:g}, {cy:g}) for a {width}x{height} image")
 
 
 def validate(scene: Scene, check_files: bool = True) -> None:
@@ -329,6 +347,9 @@ def validate(scene: Scene, check_files: bool = True) -> None:
         raise InputError(f"{sj}: the scene has no images")
     if scene.background is not None and scene.background not in BACKGROUND_MODELS:
         raise InputError(f"{sj}: unknown background {scene.background!r} (expected one of {', '.join(BACKGROUND_MODELS)})")
+    for key in ("gt_mesh", "points"):
+        if getattr(scene, key) is not None and not isinstance(getattr(scene, key), str):
+            raise InputError(f"{sj}: \"{key}\" must be a file name inside the scene folder")
     n = scene.normalization
     if not (np.all(np.isfinite(n.center)) and np.asarray(n.center).shape == (3,) and np.isfinite(n.scale)
             and 1e-9 < n.scale < 1e9):
@@ -340,11 +361,18 @@ def validate(scene: Scene, check_files: bool = True) -> None:
             raise InputError(f"{where}: image size must be positive")
         if not (c.fx > 0 and c.fy > 0 and np.isfinite([c.fx, c.fy, c.cx, c.cy]).all()):
             raise InputError(f"{where}: focal lengths must be positive and finite and the principal point finite")
+        check_intrinsics(c.width, c.height, c.fx, c.fy, c.cx, c.cy, where)
         if c.c2w.shape != (4, 4) or not np.all(np.isfinite(c.c2w)):
             raise InputError(f"{where}: c2w must be a finite 4x4 matrix")
+        if np.abs(c.c2w[:3, 3]).max() > MAX_WORLD or not np.all(np.abs(n.to_normalized(c.c2w[:3, 3])) < MAX_NORMALIZED):
+            raise InputError(f"{where}: camera position {c.c2w[:3, 3].tolist()} is implausibly far out (|x| <= "
+                             f"{MAX_WORLD:g} in world units and < {MAX_NORMALIZED:g} normalised expected)")
         R = c.c2w[:3, :3]
         if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
             raise InputError(f"{where}: the rotation of c2w is not orthonormal")
+        for rel, what in ((f.mask, "mask"), (f.depth, "depth")):
+            if rel is not None and not isinstance(rel, str):
+                raise InputError(f"{where}: \"{what}\" must be a file name inside the scene folder")
         if f.split not in ("train", "test"):
             raise InputError(f"{where}: split must be 'train' or 'test', got {f.split!r}")
         if check_files:

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator, Sequence
 
-from ..errors import InputError
+from ..errors import InputError, NeudonError
 from .model import FORMAT, SCENE_FILE
 
 STAGE_PREFIX = ".neudon-stage-"
@@ -26,7 +26,7 @@ OLD_PREFIX = ".neudon-old-"
 def is_neudon_scene(folder: Path) -> bool:
     try:
         d = json.loads((Path(folder) / SCENE_FILE).read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
+    except (OSError, ValueError, RecursionError):
         return False
     return isinstance(d, dict) and d.get("format") == FORMAT
 
@@ -39,6 +39,8 @@ def _holds(out: Path, src: Path) -> bool:
 def check_output(out: Path, inputs: Sequence[Path | None], force: bool) -> None:
     """One-line refusal when writing a scene to `out` could destroy anything that is not an older scene."""
     out = Path(out)
+    if out.is_symlink() and not out.exists():
+        raise InputError(f"{out}: output is a symbolic link to nothing; choose a folder")
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: output exists and is not a folder")
     o = out.resolve()
@@ -77,7 +79,12 @@ def staged_scene(out: Path, inputs: Sequence[Path | None] = (), force: bool = Fa
     out.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{out.name}-", dir=out.parent))
     try:
-        yield stage
+        try:
+            yield stage
+        except NeudonError as e:  # name the user's output folder, not the hidden stage it was built in
+            if str(stage) in str(e):
+                raise type(e)(str(e).replace(str(stage), str(out))) from None
+            raise
         old = None
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=f"{OLD_PREFIX}{out.name}-", dir=out.parent))

@@ -75,6 +75,11 @@ def check_image_folder(folder: Path) -> list[Path]:
     """Every image of the folder, each fully decoded; errors name the folder or the bad file."""
     images = list_images(Path(folder))
     require_count(len(images), Path(folder))
+    for im in images:  # COLMAP keeps image names as UTF-8 text
+        try:
+            im.name.encode("utf-8")
+        except UnicodeEncodeError:
+            raise InputError(f"{folder}: image file name {im.name!r} is not valid UTF-8; rename it") from None
     check_images(images)
     return images
 

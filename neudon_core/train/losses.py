@@ -63,6 +63,8 @@ def smoothness(n0: torch.Tensor, n1: torch.Tensor, weights: torch.Tensor | None 
 def mask_bce(acc: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """NeuS-style: rendered opacity vs mask. Biased at finite scale: the density's halo makes a silhouette
     look ~0.25 s wider than the zero level (more at high curvature), so the fit shrinks convex parts."""
+    if not bool(torch.isfinite(acc).all()):  # NaNs go on to the step's NaN guard, not to BCE's range check
+        return acc.sum() * float("nan")
     a = acc.clamp(1e-4, 1 - 1e-4)
     return torch.nn.functional.binary_cross_entropy(a, mask.to(a.dtype))
 

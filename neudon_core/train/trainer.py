@@ -409,9 +409,19 @@ def _check_same_scene(run_dir: Path, info: dict, scene: Scene) -> None:
         raise InputError(f"{run_dir}: this run was trained on {info['scene']}, not {scene.root}; resume with that scene")
 
 
-def _check_no_other_run(run_dir: Path) -> None:
-    """A new run never overwrites another run's log and config; a start that died before its first
-    checkpoint (run.json at step 0) may be restarted in place."""
+RUN_ENTRIES = {runs.CONFIG, runs.RUN_INFO, runs.LOG, runs.CHECKPOINTS, runs.PREVIEWS, runs.TENSORBOARD}
+
+
+def _check_no_other_run(run_dir: Path, scene_root: Path) -> None:
+    """A new run never overwrites another run's log and config, nor writes into the scene or a folder of
+    other files; a start that died before its first checkpoint (run.json at step 0) may be restarted in place."""
+    r, sc = run_dir.resolve(), scene_root.resolve()
+    if r == sc or sc.is_relative_to(r):
+        raise InputError(f"{run_dir}: the run folder would hold the scene {scene_root}; choose another folder")
+    if run_dir.is_dir():
+        entries = {p.name for p in run_dir.iterdir() if not p.name.startswith((".", "bench-"))}  # bench's own notes
+        if entries and not entries & RUN_ENTRIES:
+            raise InputError(f"{run_dir}: folder is not empty and holds no neudon run; choose a new folder")
     present = [n for n in (runs.CONFIG, runs.LOG) if (run_dir / n).is_file()]
     if not present:
         return
@@ -439,11 +449,12 @@ def _trim_log(run_dir: Path, step: int) -> None:
     if not p.is_file():
         return
     keep = []
-    for line in p.read_text().splitlines():
+    for line in p.read_text(errors="replace").splitlines():  # a damaged line is dropped, not fatal
         try:
-            if json.loads(line).get("step", 0) <= step:
+            rec = json.loads(line)
+            if isinstance(rec, dict) and rec.get("step", 0) <= step:
                 keep.append(line)
-        except json.JSONDecodeError:
+        except (ValueError, RecursionError, TypeError):
             continue
     write_text(p, "".join(k + "\n" for k in keep))
 
@@ -487,7 +498,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             prev_info = {}
         try:
             saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
-        except (OSError, ValueError, TypeError, KeyError) as e:
+        except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
             raise InputError(f"{run_dir / runs.CONFIG}: cannot read the run's config ({type(e).__name__}: {str(e)[:100]})") from None
         cfg = saved if config is None else config
         _check_same_scene(run_dir, prev_info, scene)
@@ -497,7 +508,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         cfg = config
         if runs.checkpoint_path(run_dir).is_file():
             raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
-        _check_no_other_run(run_dir)
+        _check_no_other_run(run_dir, Path(scene.root))
     bg_reason = resolve_background(cfg, scene)  # before the config check: a saved run's config is resolved
     extended = None
     if resume:
@@ -640,15 +651,17 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
 
 def _log_records(run_dir: Path) -> list[dict]:
     try:
-        lines = (run_dir / runs.LOG).read_text().splitlines()
+        lines = (run_dir / runs.LOG).read_text(errors="replace").splitlines()
     except OSError:
         return []
     out = []
     for line in lines:
         try:
-            out.append(json.loads(line))
-        except ValueError:
+            rec = json.loads(line)
+        except (ValueError, RecursionError):
             continue
+        if isinstance(rec, dict):
+            out.append(rec)
     return out
 
 

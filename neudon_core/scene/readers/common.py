@@ -17,7 +17,7 @@ import numpy as np
 from ...atomic import write_with
 from ...errors import InputError
 from ..images import IMAGE_EXTS, is_image_file
-from ..model import KINDS, Frame, Normalization, Scene
+from ..model import KINDS, MAX_WORLD, Frame, Normalization, Scene
 from ..normalize import NormalizeConfig, compute_normalization
 
 IMAGES_DIR = "images"
@@ -149,6 +149,8 @@ def confined_name(name: str, where: Path | str, what: str = "image") -> str:
     output folder (PEP 706's tarfile "data" filter is the model). `a/../b` stays allowed: it normalises inside.
     """
     text = str(name).replace("\\", "/")
+    if any(ord(ch) < 32 or ord(ch) == 127 for ch in text):
+        raise InputError(f"{where}: {what} path {name!r} contains control characters; refusing it")
     norm = posixpath.normpath(text) if text else ""
     if not text or text.startswith("/") or _DRIVE.match(text) or norm == ".." or norm.startswith("../") or norm == ".":
         raise InputError(f"{where}: {what} path {name!r} is absolute or leaves its folder; refusing it")
@@ -259,10 +261,12 @@ def orthonormal_c2w(m: Any, where: str) -> np.ndarray:
 
     try:
         c2w = as_4x4(np.asarray(m, dtype=np.float64))
-    except (ValueError, TypeError):
+    except (ValueError, TypeError, OverflowError):
         raise InputError(f"{where}: pose is not a 3x4 or 4x4 matrix") from None
     if not np.all(np.isfinite(c2w)):
         raise InputError(f"{where}: pose has non-finite values")
+    if np.abs(c2w[:3, 3]).max() > MAX_WORLD:
+        raise InputError(f"{where}: pose translation {c2w[:3, 3].tolist()} is implausibly large (|t| <= {MAX_WORLD:g})")
     R = c2w[:3, :3]
     if np.abs(R @ R.T - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0:
         raise InputError(f"{where}: pose rotation is not orthonormal (scaled or mirrored poses are not supported)")

@@ -8,6 +8,7 @@ pinhole; RGBA images give a mask from alpha and are composited on a background.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 from ...atomic import write_json
 from ...errors import InputError
 from ..conventions import opencv_to_opengl, opengl_to_opencv
-from ..model import Camera, Frame, Scene
+from ..model import Camera, Frame, Scene, check_intrinsics
 from ..undistort import Lens, undistort, undistort_depth, undistorted_pinhole
 from .common import (
     ReaderOptions,
@@ -60,6 +61,8 @@ def _load_json(path: Path) -> dict[str, Any]:
         d = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:
+        raise InputError(f"{path}: not valid JSON (nested too deeply)") from None
     if not isinstance(d, dict) or not isinstance(d.get("frames"), list):
         raise InputError(f"{path}: not a transforms.json (no \"frames\" list)")
     return d
@@ -86,8 +89,8 @@ def _lens(js: Path, i: int, g: dict[str, Any], fr: dict[str, Any], wh: tuple[int
             fx = float(v["fl_x"])
             fy = float(v.get("fl_y", fx))
         elif "camera_angle_x" in v:
-            fx = 0.5 * w / np.tan(0.5 * float(v["camera_angle_x"]))
-            fy = 0.5 * h / np.tan(0.5 * float(v["camera_angle_y"])) if "camera_angle_y" in v else fx
+            fx = _focal_from_angle(w, v["camera_angle_x"], js, i)
+            fy = _focal_from_angle(h, v["camera_angle_y"], js, i) if "camera_angle_y" in v else fx
         else:
             raise InputError(f"{js}: frame {i} has no focal length (fl_x or camera_angle_x)")
         model = str(v.get("camera_model", "OPENCV")).upper()
@@ -106,9 +109,19 @@ def _lens(js: Path, i: int, g: dict[str, Any], fr: dict[str, Any], wh: tuple[int
         raise InputError(f"{js}: frame {i} has NaN or infinite intrinsics or distortion")
     if not (lens.fx > 0 and lens.fy > 0):
         raise InputError(f"{js}: frame {i} has a non-positive focal length")
+    check_intrinsics(w, h, lens.fx, lens.fy, lens.cx, lens.cy, f"{js}: frame {i}")
     if max(abs(lens.k1), abs(lens.k2), abs(lens.k3), abs(lens.k4)) > 10 or max(abs(lens.p1), abs(lens.p2)) > 1:
         raise InputError(f"{js}: frame {i} has implausible distortion (|k| <= 10 and |p| <= 1 expected; check the units)")
     return lens
+
+
+
+def _focal_from_angle(size: int, angle: Any, js: Path, i: int) -> float:
+    """Blender's field of view (radians) -> focal length in pixels."""
+    a = float(angle)
+    if not 0.0 < a < math.pi:
+        raise InputError(f"{js}: frame {i} has a field of view of {a:g} rad (0 to pi expected)")
+    return 0.5 * size / math.tan(0.5 * a)
 
 
 def _collect(
@@ -164,7 +177,9 @@ def read_transforms_files(
             rows += _collect(js, {"frames": tf}, "test", root, mask_root or root, skip_bad, len(rows))
         intr.setdefault(js, {k: d[k] for k in (*_INTR, "depth_unit_scale_factor") if k in d})
         if points is None and d.get("ply_file_path"):
-            points = _read_points(js.parent / d["ply_file_path"])
+            if not isinstance(d["ply_file_path"], str):
+                raise InputError(f"{js}: \"ply_file_path\" must be a file name")
+            points = _read_points(js.parent / confined_name(d["ply_file_path"], js, "point cloud"))
     first_js = files[0][0]
     require_count(len(rows), first_js, "frames")
 
