@@ -204,6 +204,7 @@ def extract_mesh(
 
 
 def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> MeshResult:
+    """The geometry (extract_geometry), then what the field adds per vertex: colours and SDF variance."""
     cfg.validate()
     if not callable(getattr(field, "sdf", None)):
         raise ConfigError(f"{type(field).__name__} has no sdf(x) method; the mesher needs an SDFField")
@@ -211,7 +212,36 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         raise ConfigError(f"{type(field).__name__} has no color()/sdf_grad(); pass colors=False")
     if cfg.uncertainty and not callable(getattr(field, "variance", None)):
         raise ConfigError(f"{type(field).__name__} has no variance(); pass uncertainty=False")
+    t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    geo = extract_geometry(field, cfg, progress=progress)
 
+    from .attributes import vertex_attributes
+
+    t1 = time.perf_counter()
+    cols, var = vertex_attributes(field, geo.vertices, colors=cfg.colors, uncertainty=cfg.uncertainty,
+                                  batch=min(cfg.batch_points, 2**16), progress=progress)
+    t_total = time.perf_counter() - t0
+    stats = {**geo.stats, "seconds": round(t_total, 3), "cpu_seconds": round(time.process_time() - cpu0, 3),
+             "seconds_attributes": round(time.perf_counter() - t1, 3), "peak_rss_mb": round(peak_rss_mb(), 1)}
+    if geo.device.type == "cuda":
+        stats["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated(geo.device) / 2**20, 1)
+    return MeshResult(vertices=geo.vertices, faces=geo.faces, colors=cols, variance=var, stats=stats)
+
+
+@dataclass
+class Geometry:
+    """The zero level set as a mesh, in the bounds' (normalised) frame, and how it was found."""
+
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int32
+    stats: dict[str, Any]
+    device: torch.device
+
+
+def extract_geometry(field: Any, cfg: MeshConfig, progress: bool = True) -> Geometry:
+    """Vertices and faces of the zero level set of `field.sdf` (NeuS's extract_geometry(bounds, res,
+    threshold, query) shape): a coarse pass, marching cubes per active block, seams merged."""
     from skimage.measure import marching_cubes
 
     t0 = time.perf_counter()
@@ -222,131 +252,30 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
     R = res + 1
     ev = _Evaluator(field, cfg.batch_points)
     nb = -(-res // block)  # blocks per axis
-
-    # ---- coarse stage: which blocks can hold surface ------------------------------------------------
-    S = 1 if cfg.dense else _coarse_size(res, block, cfg.coarse_cells)
-    dense = cfg.dense or S == 1  # a grid too small for a coarse level: the band would cost more than dense
-    if dense:
-        active_blocks = [tuple(b) for b in np.ndindex(nb, nb, nb)]
-        coarse_act = None
-        fmin, fmax = math.inf, -math.inf
-    else:
-        nc = -(-res // S)
-        check_memory(nc**3 * COARSE_BYTES, f"--res {res}: the coarse pass ({nc}^3 cells)")
-        ci = np.stack(np.meshgrid(*[np.arange(nc)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-        fc = ev(grid.points((ci + 0.5) * S)).reshape(nc, nc, nc)
-        fmin, fmax = float(fc.min()), float(fc.max())
-        coarse_act = np.abs(fc) <= cfg.margin * grid.half_diag(S)
-        per = block // S  # coarse cells per block edge
-        pad = nb * per - nc
-        padded = np.pad(coarse_act, ((0, pad),) * 3)
-        blk_any = padded.reshape(nb, per, nb, per, nb, per).any(axis=(1, 3, 5))
-        near = int((np.abs(fc) <= grid.half_diag(S)).sum())  # coarse cells the surface passes through, about
-        check_memory(near * S * S * MESH_BYTES, f"--res {res}: a mesh of about {near * S * S / 1e6:.0f}M vertices")
-        active_blocks = [tuple(b) for b in np.argwhere(blk_any)]
+    band = _coarse_band(ev, grid, cfg, res, block, nb)
     t_coarse = time.perf_counter() - t0
+    if not band.blocks:
+        _no_surface(lo, hi, res, band.fmin, band.fmax)
 
-    if not active_blocks:
-        _no_surface(lo, hi, res, fmin, fmax)
-
-    verts_parts: list[np.ndarray] = []
-    keys_parts: list[np.ndarray] = []
-    faces_parts: list[np.ndarray] = []
-    n_v = 0
-    n_crossing_blocks = 0
-
+    parts = _BlockParts()
     prog = make_progress(transient=False) if progress else None
     task = None
     if prog is not None:
         prog.start()
-        task = prog.add_task(f"mesh {res}^3", total=len(active_blocks), status="")
+        task = prog.add_task(f"mesh {res}^3", total=len(band.blocks), status="")
     try:
-        for b in active_blocks:
-            origin = np.asarray(b, dtype=np.int64) * block
-            n = np.minimum(block, res - origin)  # cells of this block per axis
-            if dense:
-                fine = None
-            else:
-                per = block // S
-                sub = coarse_act[
-                    b[0] * per : (b[0] + 1) * per, b[1] * per : (b[1] + 1) * per, b[2] * per : (b[2] + 1) * per
-                ]
-                cells = np.argwhere(sub).astype(np.int64)  # local, in units of s cells
-                s = S
-                while s > 2 and len(cells):
-                    cells = (cells[:, None, :] * 2 + OFF8[None]).reshape(-1, 3)
-                    s //= 2
-                    cells = cells[(cells * s < n).all(axis=1)]
-                    f = ev(grid.points(origin + (cells + 0.5) * s))
-                    cells = cells[np.abs(f) <= cfg.margin * grid.half_diag(s)]
-                if s == 2 and len(cells):
-                    cells = (cells[:, None, :] * 2 + OFF8[None]).reshape(-1, 3)
-                fine = cells[(cells < n).all(axis=1)]
-                if not len(fine):
-                    if prog is not None:
-                        prog.advance(task)
-                    continue
-
-            vol_shape = tuple(int(x) + 1 for x in n)
-            if fine is None:  # dense: every cell
-                need = np.ones(vol_shape, dtype=bool)
-                mask = None
-            else:
-                occ = np.zeros(tuple(int(x) for x in n), dtype=bool)
-                occ[fine[:, 0], fine[:, 1], fine[:, 2]] = True
-                need = np.zeros(vol_shape, dtype=bool)
-                for o in OFF8:
-                    need[o[0] : o[0] + n[0], o[1] : o[1] + n[1], o[2] : o[2] + n[2]] |= occ
-                mask = np.zeros(vol_shape, dtype=bool)
-                mask[1:, 1:, 1:] = occ  # scikit-image masks a cell by its upper corner
-            pidx = np.argwhere(need)
-            vals = ev(grid.points(origin + pidx))
-            fmin, fmax = min(fmin, float(vals.min())), max(fmax, float(vals.max()))
-            if not (vals.min() <= 0.0 < vals.max()):  # scikit-image counts f == 0 as inside
-                if prog is not None:
-                    prog.advance(task)
-                continue
-            vol = np.ones(vol_shape, dtype=np.float32)
-            vol[need] = vals
-            del need, vals, pidx
-            try:
-                v, fcs, _, _ = marching_cubes(vol, 0.0, mask=mask, allow_degenerate=True)
-            except (RuntimeError, ValueError):  # no cell of the mask crosses zero
-                v = np.empty((0, 3), np.float32)
-                fcs = np.empty((0, 3), np.int64)
-            del vol, mask
-            if len(fcs):
-                n_crossing_blocks += 1
-                v = v.astype(np.float64)
-                keys_parts.append(_edge_keys(v, origin, R))  # also snaps v onto grid points
-                verts_parts.append(v + origin[None, :])
-                faces_parts.append(fcs.astype(np.int64) + n_v)
-                n_v += len(v)
+        for b in band.blocks:
+            _mesh_block(b, ev, grid, cfg, band, parts, res, block, R, marching_cubes)
             if prog is not None:
-                prog.update(task, advance=1, status=f"{n_v:,} verts  {ev.count / 1e6:.1f}M samples")
+                prog.update(task, advance=1, status=f"{parts.n_v:,} verts  {ev.count / 1e6:.1f}M samples")
     finally:
         if prog is not None:
             prog.stop()
     t_blocks = time.perf_counter() - t0 - t_coarse
+    if not parts.faces:
+        _no_surface(lo, hi, res, band.fmin, band.fmax)
 
-    if not faces_parts:
-        _no_surface(lo, hi, res, fmin, fmax)
-
-    # ---- merge seam vertices by their grid-edge key --------------------------------------------------
-    keys = np.concatenate(keys_parts)
-    allv = np.concatenate(verts_parts)
-    faces = np.concatenate(faces_parts)
-    del keys_parts, verts_parts, faces_parts
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    del keys
-    verts_idx = allv[first]
-    del allv
-    faces = inverse.reshape(-1)[faces]
-    good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
-    faces = faces[good]
-    vertices = grid.points(verts_idx)
-    del verts_idx
-
+    vertices, faces = _merge_seams(parts, grid)
     n_before_roi = len(faces)
     if cfg.roi == "sphere":
         from .components import inside_unit_sphere
@@ -359,40 +288,148 @@ def extract_mesh_config(field: Any, cfg: MeshConfig, progress: bool = True) -> M
         vertices, faces = largest_component(vertices, faces)
     faces = faces.astype(np.int32)
     t_merge = time.perf_counter() - t0 - t_coarse - t_blocks
-
-    # ---- per-vertex attributes ----------------------------------------------------------------------
-    from .attributes import vertex_attributes
-
-    cols, var = vertex_attributes(field, vertices, colors=cfg.colors, uncertainty=cfg.uncertainty, batch=min(cfg.batch_points, 2**16), progress=progress)
-    t_total = time.perf_counter() - t0
-
     stats = {
         "res": res,
         "block": block,
-        "mode": "dense" if dense else "narrow-band",
-        "coarse_cell": S,
+        "mode": "dense" if band.dense else "narrow-band",
+        "coarse_cell": band.S,
         "margin": cfg.margin,
         "blocks_total": nb**3,
-        "blocks_active": len(active_blocks),
-        "blocks_with_surface": n_crossing_blocks,
+        "blocks_active": len(band.blocks),
+        "blocks_with_surface": parts.n_crossing_blocks,
         "sdf_samples": int(ev.count),
         "dense_samples": int(R) ** 3,
         "vertices": int(len(vertices)),
         "faces": int(len(faces)),
         "faces_before_keep_largest": int(n_before_largest),
         "faces_outside_roi": int(n_before_roi - n_before_largest),
-        "seconds": round(t_total, 3),
+        "seconds": round(time.perf_counter() - t0, 3),
         "cpu_seconds": round(time.process_time() - cpu0, 3),  # all threads; wall time suffers under contention
         "seconds_coarse": round(t_coarse, 3),
         "seconds_blocks": round(t_blocks, 3),
         "seconds_merge": round(t_merge, 3),
-        "seconds_attributes": round(t_total - t_coarse - t_blocks - t_merge, 3),
+        "seconds_attributes": 0.0,  # none here: extract_mesh_config adds them
         "peak_rss_mb": round(peak_rss_mb(), 1),
         "device": str(ev.device),
     }
-    if ev.device.type == "cuda":
-        stats["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated(ev.device) / 2**20, 1)
-    return MeshResult(vertices=vertices, faces=faces, colors=cols, variance=var, stats=stats)
+    return Geometry(vertices=vertices, faces=faces, stats=stats, device=ev.device)
+
+
+@dataclass
+class _Band:
+    """The coarse pass: the blocks that can hold surface and the coarse cells near it."""
+
+    blocks: list[tuple[int, int, int]]
+    coarse_act: np.ndarray | None  # (nc, nc, nc) bool; None when dense
+    S: int  # coarse cell size in fine cells (1: dense)
+    dense: bool
+    fmin: float
+    fmax: float
+
+
+def _coarse_band(ev, grid, cfg: MeshConfig, res: int, block: int, nb: int) -> _Band:
+    S = 1 if cfg.dense else _coarse_size(res, block, cfg.coarse_cells)
+    dense = cfg.dense or S == 1  # a grid too small for a coarse level: the band would cost more than dense
+    if dense:
+        return _Band([tuple(b) for b in np.ndindex(nb, nb, nb)], None, S, True, math.inf, -math.inf)
+    nc = -(-res // S)
+    check_memory(nc**3 * COARSE_BYTES, f"--res {res}: the coarse pass ({nc}^3 cells)")
+    ci = np.stack(np.meshgrid(*[np.arange(nc)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    fc = ev(grid.points((ci + 0.5) * S)).reshape(nc, nc, nc)
+    coarse_act = np.abs(fc) <= cfg.margin * grid.half_diag(S)
+    per = block // S  # coarse cells per block edge
+    pad = nb * per - nc
+    padded = np.pad(coarse_act, ((0, pad),) * 3)
+    blk_any = padded.reshape(nb, per, nb, per, nb, per).any(axis=(1, 3, 5))
+    near = int((np.abs(fc) <= grid.half_diag(S)).sum())  # coarse cells the surface passes through, about
+    check_memory(near * S * S * MESH_BYTES, f"--res {res}: a mesh of about {near * S * S / 1e6:.0f}M vertices")
+    return _Band([tuple(b) for b in np.argwhere(blk_any)], coarse_act, S, False, float(fc.min()), float(fc.max()))
+
+
+@dataclass
+class _BlockParts:
+    """Per-block marching-cubes output, before the seams are merged."""
+
+    verts: list[np.ndarray] = dc_field(default_factory=list)
+    keys: list[np.ndarray] = dc_field(default_factory=list)
+    faces: list[np.ndarray] = dc_field(default_factory=list)
+    n_v: int = 0
+    n_crossing_blocks: int = 0
+
+
+def _fine_cells(b, ev, grid, cfg: MeshConfig, band: _Band, origin: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """The block's fine cells the surface can cross: the coarse cells split down to 2x2x2 bricks."""
+    S = band.S
+    per = cfg.block // S  # coarse cells per block edge
+    sub = band.coarse_act[b[0] * per : (b[0] + 1) * per, b[1] * per : (b[1] + 1) * per, b[2] * per : (b[2] + 1) * per]
+    cells = np.argwhere(sub).astype(np.int64)  # local, in units of s cells
+    s = S
+    while s > 2 and len(cells):
+        cells = (cells[:, None, :] * 2 + OFF8[None]).reshape(-1, 3)
+        s //= 2
+        cells = cells[(cells * s < n).all(axis=1)]
+        f = ev(grid.points(origin + (cells + 0.5) * s))
+        cells = cells[np.abs(f) <= cfg.margin * grid.half_diag(s)]
+    if s == 2 and len(cells):
+        cells = (cells[:, None, :] * 2 + OFF8[None]).reshape(-1, 3)
+    return cells[(cells < n).all(axis=1)]
+
+
+def _mesh_block(b, ev, grid, cfg: MeshConfig, band: _Band, parts: _BlockParts, res: int, block: int, R: int,
+                marching_cubes) -> None:
+    """Marching cubes on one block's needed samples; appends to `parts` (nothing when it has no crossing)."""
+    origin = np.asarray(b, dtype=np.int64) * block
+    n = np.minimum(block, res - origin)  # cells of this block per axis
+    fine = None if band.dense else _fine_cells(b, ev, grid, cfg, band, origin, n)
+    if fine is not None and not len(fine):
+        return
+    vol_shape = tuple(int(x) + 1 for x in n)
+    if fine is None:  # dense: every cell
+        need = np.ones(vol_shape, dtype=bool)
+        mask = None
+    else:
+        occ = np.zeros(tuple(int(x) for x in n), dtype=bool)
+        occ[fine[:, 0], fine[:, 1], fine[:, 2]] = True
+        need = np.zeros(vol_shape, dtype=bool)
+        for o in OFF8:
+            need[o[0] : o[0] + n[0], o[1] : o[1] + n[1], o[2] : o[2] + n[2]] |= occ
+        mask = np.zeros(vol_shape, dtype=bool)
+        mask[1:, 1:, 1:] = occ  # scikit-image masks a cell by its upper corner
+    pidx = np.argwhere(need)
+    vals = ev(grid.points(origin + pidx))
+    band.fmin, band.fmax = min(band.fmin, float(vals.min())), max(band.fmax, float(vals.max()))
+    if not (vals.min() <= 0.0 < vals.max()):  # scikit-image counts f == 0 as inside
+        return
+    vol = np.ones(vol_shape, dtype=np.float32)
+    vol[need] = vals
+    del need, vals, pidx
+    try:
+        v, fcs, _, _ = marching_cubes(vol, 0.0, mask=mask, allow_degenerate=True)
+    except (RuntimeError, ValueError):  # no cell of the mask crosses zero
+        return
+    del vol, mask
+    if len(fcs):
+        parts.n_crossing_blocks += 1
+        v = v.astype(np.float64)
+        parts.keys.append(_edge_keys(v, origin, R))  # also snaps v onto grid points
+        parts.verts.append(v + origin[None, :])
+        parts.faces.append(fcs.astype(np.int64) + parts.n_v)
+        parts.n_v += len(v)
+
+
+def _merge_seams(parts: _BlockParts, grid) -> tuple[np.ndarray, np.ndarray]:
+    """One vertex per grid edge: seam vertices of neighbouring blocks share their key; degenerate faces go."""
+    keys = np.concatenate(parts.keys)
+    allv = np.concatenate(parts.verts)
+    faces = np.concatenate(parts.faces)
+    parts.keys, parts.verts, parts.faces = [], [], []
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    del keys
+    verts_idx = allv[first]
+    del allv
+    faces = inverse.reshape(-1)[faces]
+    good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    return grid.points(verts_idx), faces[good]
 
 
 def _no_surface(lo: np.ndarray, hi: np.ndarray, res: int, fmin: float, fmax: float) -> None:
