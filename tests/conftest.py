@@ -27,7 +27,7 @@ TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_
 @pytest.fixture(scope="session")
 def tiny_scene(tmp_path_factory) -> Path:
     """A 6-view 24 px synthetic object (2 held out), made once per test session."""
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
 
     out = tmp_path_factory.mktemp("tiny") / "scene"
     generate_scene(out, kind="object", n_views=6, width=24, height=24, spp=1, mesh_resolution=48, progress=False,

@@ -11,7 +11,7 @@ import trimesh
 
 @pytest.fixture(scope="module")
 def tiny_room(tmp_path_factory):
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
 
     out = tmp_path_factory.mktemp("room") / "scene"
     generate_scene(out, kind="room", n_views=6, width=24, height=24, spp=1, progress=False, test_every=3)

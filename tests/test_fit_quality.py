@@ -10,7 +10,7 @@ import time
 import pytest
 
 from neudon_core.evaluate.sdf_on_gt import sdf_on_gt
-from neudon_core.scene.synthetic import generate_scene
+from neudon_core.synthetic.scenes import generate_scene
 from neudon_core.train import fit, resolve_config
 
 

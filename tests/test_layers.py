@@ -12,7 +12,7 @@ CORE = REPO / "neudon_core"
 LAYERS = [
     {"errors", "atomic", "progress", "memory", "device", "presets", "runs", "raycast", "__init__"},
     {"scene", "fields", "method", "optim"},
-    {"render", "checkpoint"},
+    {"render", "checkpoint", "synthetic"},
     {"train", "mesh", "evaluate"},
     {"report"},
     {"pipeline"},

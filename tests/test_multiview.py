@@ -11,7 +11,7 @@ from neudon_core.train import multiview as MV
 
 
 def _cam(center, target, f=60.0, w=64, h=48):
-    from neudon_core.scene.synthetic import look_at
+    from neudon_core.synthetic.scenes import look_at
 
     return np.array([f, f, w / 2, h / 2]), look_at(np.asarray(center, float), target, up=(0.0, 1.0, 0.0))
 
@@ -91,7 +91,7 @@ def test_occluded_source_view_is_masked():
 
 
 def test_geo_neus_and_neuralwarp_presets_train_with_their_terms(tmp_path):
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
     from neudon_core.train import fit
     from neudon_core.method.config import resolve_config
 
@@ -113,7 +113,7 @@ def test_geo_neus_and_neuralwarp_presets_train_with_their_terms(tmp_path):
 
 def test_sdf_slice_picture_of_a_sphere(tmp_path):
     from neudon_core.report.sdf_slice import save_sdf_slice, slice_grid
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
 
     pts, (k, i, j) = slice_grid("y", 0.25, 8)
     assert pts.shape == (64, 3) and np.all(pts[:, 1] == 0.25) and (k, i, j) == (1, 0, 2)

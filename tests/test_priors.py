@@ -137,7 +137,7 @@ def test_depth_priors_without_depth_maps_is_one_line(tmp_path):
 
 
 def test_synthetic_scene_writes_exact_z_depth(tmp_path):
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
 
     sc = generate_scene(tmp_path / "s", "object", n_views=2, width=24, height=24, spp=1, progress=False)
     c = sc.frames[0].camera
@@ -161,7 +161,7 @@ def test_synthetic_scene_writes_exact_z_depth(tmp_path):
 
 
 def test_fit_with_depth_priors_runs_and_logs_the_term(tmp_path):
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
     from neudon_core.train import fit
 
     generate_scene(tmp_path / "s", "object", n_views=6, width=32, height=32, spp=1, progress=False)
@@ -212,7 +212,7 @@ def test_depth_at_the_zero_crossing_is_unbiased_where_the_rendered_mean_is_not()
 
 
 def test_fit_with_depth_at_the_crossing_logs_the_term(tmp_path):
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
     from neudon_core.train import fit
 
     generate_scene(tmp_path / "s", "object", n_views=6, width=32, height=32, spp=1, progress=False)

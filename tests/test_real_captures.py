@@ -23,7 +23,7 @@ TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_
 
 
 def _scene(tmp_path_factory, name: str, masks: bool) -> Path:
-    from neudon_core.scene.synthetic import generate_scene
+    from neudon_core.synthetic.scenes import generate_scene
 
     out = tmp_path_factory.mktemp(name) / "scene"
     generate_scene(out, kind="object", n_views=6, width=24, height=24, spp=1, mesh_resolution=48, progress=False,
@@ -301,7 +301,7 @@ def test_mesh_beside_photo_lines_up_with_the_camera(tmp_path):
 
     from neudon_core.report.mesh_view import cast_camera, save_mesh_beside_photo
     from neudon_core.scene.model import Camera
-    from neudon_core.scene.synthetic import look_at
+    from neudon_core.synthetic.scenes import look_at
 
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
     cam = Camera(64, 48, 60.0, 60.0, 32.0, 24.0, look_at(np.array([0.0, -3.0, 0.0]), np.zeros(3)))

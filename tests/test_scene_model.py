@@ -77,7 +77,7 @@ def test_normalization_object_and_indoor():
 def test_object_normalization_keeps_cameras_outside_a_one_sided_capture():
     """A forward-facing capture of a wall-mounted object (fox): the axes meet at the wall, the sparse points
     run from the wall to the cameras; the sphere must hold the object and stay clear of every camera."""
-    from neudon_core.scene.synthetic import look_at
+    from neudon_core.synthetic.scenes import look_at
 
     rng = np.random.default_rng(1)
     cams = []

@@ -10,13 +10,13 @@ import trimesh
 
 from neudon_core.errors import ConfigError, InputError
 from neudon_core.scene.model import Scene
-from neudon_core.scene.synthetic import (
+from neudon_core.synthetic.scenes import (
     DEFAULTS,
     generate_scene,
     object_cameras_normalized,
     render_views,
 )
-from neudon_core.scene.synthetic_geometry import (
+from neudon_core.synthetic.geometry import (
     OBJECT_PARTS,
     ROOM_HI,
     ROOM_LO,
@@ -24,7 +24,7 @@ from neudon_core.scene.synthetic_geometry import (
     object_mesh,
     room_air_sdf,
 )
-from neudon_core.scene.synthetic_render import MeshRenderer, ShaderSpec, pixel_rays
+from neudon_core.synthetic.render import MeshRenderer, ShaderSpec, pixel_rays
 
 TOL = 1.0 / 255.0 + 1e-6
 
@@ -118,7 +118,7 @@ def test_splits_every_test_every_th_view(object_scene):
 
 
 def test_subpixel_grid_is_centred():
-    from neudon_core.scene.synthetic_render import subpixel_offsets
+    from neudon_core.synthetic.render import subpixel_offsets
 
     assert np.array_equal(subpixel_offsets(1), [[0.5, 0.5]])
     for k in (2, 3):
@@ -213,7 +213,7 @@ def test_bad_arguments(tmp_path):
 
 
 def test_room_walls_plain_floor_and_objects_textured():
-    from neudon_core.scene.synthetic_geometry import ROOM_PARTS, room_albedo, room_mesh
+    from neudon_core.synthetic.geometry import ROOM_PARTS, room_albedo, room_mesh
 
     mesh = room_mesh()
     pts, fid = trimesh.sample.sample_surface(mesh, 40000, seed=0)
@@ -247,8 +247,8 @@ def test_default_scene_end_to_end(tmp_path, kind):
 
 def test_realistic_option_adds_noise_exposure_and_highlights(tmp_path):
     from neudon_core.scene.images import read_rgb
-    from neudon_core.scene.synthetic import generate_scene
-    from neudon_core.scene.synthetic_render import REALISTIC
+    from neudon_core.synthetic.scenes import generate_scene
+    from neudon_core.synthetic.render import REALISTIC
 
     kw = dict(kind="object", n_views=3, width=40, height=40, spp=1, mesh_resolution=48, progress=False)
     clean = generate_scene(tmp_path / "clean", **kw)

@@ -212,7 +212,7 @@ def test_spearman_and_part_labels():
     assert spearman(x, x**3) == pytest.approx(1.0) and spearman(x, -x) == pytest.approx(-1.0)
     assert spearman(x, np.ones(20)) is None
     # the room: a wall point (normal along x) is plain, a floor point (normal +z) has planks
-    from neudon_core.scene.synthetic_geometry import ROOM_HI, ROOM_LO
+    from neudon_core.synthetic.geometry import ROOM_HI, ROOM_LO
 
     lo, hi = np.asarray(ROOM_LO), np.asarray(ROOM_HI)
     mid = 0.5 * (lo + hi)

@@ -34,7 +34,7 @@ class PartsConfig:
 def part_names(kind: str, x: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
     """Part name per GT point of a built-in synthetic scene (normalised frame); the room's shell split into
     floor, walls and ceiling by its normal; None for any other scene."""
-    from ..scene import synthetic_geometry as G
+    from ..synthetic import geometry as G
 
     if kind == "object":
         _, part = G.object_albedo(x)

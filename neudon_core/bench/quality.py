@@ -45,7 +45,7 @@ class QualityBenchConfig:
     size: int | None = None
     seed: int = 0
     seeds: int = 1  # training seeds of `baseline` and `neudonatello` (0 .. seeds-1; the other presets: seed 0)
-    realism: str = "realistic"  # the built-in scenes' photo effects: realistic | clean (scene.synthetic_render)
+    realism: str = "realistic"  # the built-in scenes' photo effects: realistic | clean (synthetic.render)
     data: Path = Path("../shared/data")  # where icl_livingroom1 lies
     out: Path = Path("bench-quality")
     device: str | None = None
@@ -70,7 +70,7 @@ class QualityBenchConfig:
             raise ConfigError(f"--res must be at least 16, got {self.res}")
         if self.seeds < 1:
             raise ConfigError(f"--seeds must be at least 1, got {self.seeds}")
-        from ..scene.synthetic_render import REALISM
+        from ..synthetic.render import REALISM
 
         if self.realism not in REALISM:
             raise ConfigError(f"--realism must be one of {', '.join(REALISM)}, got {self.realism!r}")
@@ -121,7 +121,7 @@ def _signature(cfg: QualityBenchConfig, tcfg) -> dict[str, Any]:
 
 def _scene_dir(cfg: QualityBenchConfig, kind: str) -> Path:
     from ..scene.model import SCENE_FILE
-    from ..scene.synthetic import generate_scene
+    from ..synthetic.scenes import generate_scene
 
     if kind == "icl":
         return _icl_scene(cfg)

@@ -84,7 +84,7 @@ def bench_step(scene_dir: str | None, presets: list[str], profiles: list[str], s
                device: str | None, workdir: Path) -> dict[str, Any]:
     """All (profile, preset) timings plus the overhead ratio of each preset over the first one."""
     if scene_dir is None:
-        from ..scene.synthetic import generate_scene
+        from ..synthetic.scenes import generate_scene
 
         scene_dir = str(workdir / "bench_scene")
         if not (Path(scene_dir) / "scene.json").is_file():

@@ -48,7 +48,7 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float | None:
 def textureless_labels(kind: str, x: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
     """True where a built-in synthetic scene's surface has constant albedo (object: torus and dent; room:
     walls, ceiling and cabinet), from the nearest part; None for any other scene."""
-    from ..scene import synthetic_geometry as G
+    from ..synthetic import geometry as G
 
     if kind == "object":
         _, part = G.object_albedo(x)

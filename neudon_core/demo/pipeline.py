@@ -66,7 +66,7 @@ def _finite(v: Any) -> bool:
 def run_demo(dc: DemoConfig) -> DemoResult:
     """Generate the synthetic scene, fit, mesh, evaluate and write DIR/report (see module docstring)."""
     from ..report.machine import machine_info
-    from ..scene.synthetic import generate_scene
+    from ..synthetic.scenes import generate_scene
     from ..train import resolve_config
     from .report import write_demo_report
 

@@ -28,7 +28,7 @@ class SdfOnGt:
 def sdf_on_gt(run_dir: str | Path, n_points: int = 10_000, seed: int = 0, device: str | None = None) -> SdfOnGt:
     import trimesh
 
-    from ..scene.synthetic import load_gt_mesh
+    from ..synthetic.scenes import load_gt_mesh
     from ..checkpoint import load_surface_field
 
     surface, scene = load_surface_field(run_dir, device)

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import Camera, Normalization
-from .synthetic_geometry import object_albedo, room_albedo
+from ..scene.model import Camera, Normalization
+from .geometry import object_albedo, room_albedo
 
 CREASE_DEG = 30.0
 

@@ -25,15 +25,15 @@ import numpy as np
 
 from ..atomic import write_with
 from ..errors import ConfigError, InputError
-from .model import SCENE_FILE, Camera, Frame, Normalization, Scene
-from .synthetic_geometry import (
+from ..scene.model import SCENE_FILE, Camera, Frame, Normalization, Scene
+from .geometry import (
     TEXTURELESS_OBJECT_PARTS,
     TEXTURELESS_ROOM_PARTS,
     object_mesh,
     room_air_sdf,
     room_mesh,
 )
-from .synthetic_render import CLEAN, REALISM, MeshRenderer, Realism, ShaderSpec, photo_effects
+from .render import CLEAN, REALISM, MeshRenderer, Realism, ShaderSpec, photo_effects
 
 GT_MESH = "gt_mesh.ply"
 GENERATOR = "neudon-synthetic"
@@ -273,7 +273,7 @@ def generate_scene(
     per-image exposure and white balance and a specular highlight, drawn per image from `seed`.
     """
     from ..progress import make_progress
-    from .images import write_depth, write_image
+    from ..scene.images import write_depth, write_image
 
     kind = _canonical_kind(kind)
     d = DEFAULTS[kind]
