@@ -1,27 +1,10 @@
-"""Shared test helpers: where the real test data lies, and a skip when it is absent."""
+"""Fixtures shared by the tests; plain helpers live in helpers.py."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
-
-
-def shared_data(*parts: str) -> Path:
-    """Path into ../shared/data; skips the calling test with a clear message when it is absent."""
-    p = SHARED_DATA.joinpath(*parts)
-    if not p.exists():
-        pytest.skip(f"shared test data not found: {p}")
-    return p
-
-
-# a tiny but complete training config (small grid and MLPs, few rays and samples): a step takes milliseconds
-TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
-        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
-        "train.log_every=5", "train.preview_every=0", "train.eval_views=0", "train.ckpt_every=20", "train.chunk=512"]
 
 
 @pytest.fixture(scope="session")

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import REPO, TINY, shared_data
+from helpers import REPO, TINY, shared_data
 
 
 def quickstart_commands() -> list[list[str]]:

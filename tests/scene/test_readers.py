@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from conftest import shared_data
+from helpers import shared_data
 from neudon_core.scene import Scene
 from neudon_core.scene.conventions import opengl_to_opencv
 from neudon_core.scene.readers import ReaderOptions, read_scene

@@ -1,12 +1,12 @@
 """Issue 15's real captures through prepare -> fit -> mesh at the default cpu-profile fit (slow: 15-25 minutes
-each on 2 cores; `python3 -m pytest -q -m slow tests/test_real_slow.py`). Each entry is `neudon bench real`'s
+each on 2 cores; `python3 -m pytest -q -m slow tests/e2e/test_real_slow.py`). Each entry is `neudon bench real`'s
 own code; the thresholds are the issue's acceptance points."""
 
 from __future__ import annotations
 
 import pytest
 
-from conftest import shared_data
+from helpers import shared_data
 
 # capture -> (least held-out PSNR, in the masks where it has them; least largest-component share of faces)
 BARS = {"dtu_scan24": (26.0, 0.95), "fox": (24.0, 0.90), "figurine": (24.0, 0.90), "lego": (24.0, 0.0),

@@ -50,7 +50,7 @@ def test_a_preset_is_one_registry_entry(tiny_scene, tmp_path):
     """Register a variant at runtime: the CLI built afterwards lists it, trains it and says so in run.json."""
     from typer.testing import CliRunner
 
-    from conftest import TINY
+    from helpers import TINY
     from neudon_cli.app import build_app
     from neudon_core import presets
 
@@ -108,7 +108,7 @@ def test_cli_choices_match_the_core_and_are_listed_in_help(tmp_path):
 
 
 def test_version_and_eval_choices(tiny_scene, tmp_path):
-    from conftest import TINY
+    from helpers import TINY
 
     p = subprocess.run([sys.executable, "-m", "neudon_cli.app", "--version"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and p.stdout.startswith("neudon ")

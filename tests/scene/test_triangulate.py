@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from conftest import shared_data
+from helpers import shared_data
 from neudon_core.scene.triangulate import view_pairs
 
 

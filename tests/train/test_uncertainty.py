@@ -17,7 +17,7 @@ from neudon_core.scene.model import Scene
 from neudon_core.train import resolve_config
 from neudon_core.train.trainer import Trainer
 
-from conftest import TINY
+from helpers import TINY
 
 
 # ---- the scale bound ---------------------------------------------------------------------------------

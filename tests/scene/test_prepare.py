@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import shared_data
+from helpers import shared_data
 from neudon_core.errors import ConfigError
 from neudon_core.scene.prepare import SfmConfig, choose_matcher, looks_like_video
-from test_readers_util import ring_cameras, run_cli, write_images
+from helpers import ring_cameras, run_cli, write_images
 
 
 def _one_clean_line(code: int, err: str, needle: str) -> None:

@@ -188,7 +188,7 @@ def test_cli_tnt_protocol(tmp_path, neudon):
 
 
 def test_real_meshes_load_and_self_evaluate():
-    from conftest import shared_data
+    from helpers import shared_data
     from neudon_core.evaluate.metrics import evaluate_surfaces
     from neudon_core.evaluate.surfaces import check_surface, load_surface
 

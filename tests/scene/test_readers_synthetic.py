@@ -13,7 +13,7 @@ from neudon_core.scene import Camera, Frame, Normalization, Scene
 from neudon_core.scene.conventions import opencv_to_opengl
 from neudon_core.scene.readers import ReaderOptions, export_colmap, export_transforms, read_scene
 from neudon_core.scene.tntlog import read_log, write_log
-from test_readers_util import look_at_c2w, ring_cameras, write_images
+from helpers import look_at_c2w, ring_cameras, write_images
 
 W, H, F = 48, 32, 40.0
 
@@ -194,7 +194,7 @@ def test_transforms_distortion_matches_colmap_undistorter(tmp_path):
 
 
 def test_user_region_of_interest(tmp_path, monkeypatch, capsys):
-    from test_readers_util import run_cli
+    from helpers import run_cli
 
     js = _transforms(tmp_path / "a")
     est = read_scene("transforms", js, tmp_path / "est")
@@ -213,7 +213,7 @@ def test_user_region_of_interest(tmp_path, monkeypatch, capsys):
 
 
 def test_user_region_of_interest_as_a_box(tmp_path, monkeypatch, capsys):
-    from test_readers_util import run_cli
+    from helpers import run_cli
 
     js = _transforms(tmp_path / "a")
     code, err = run_cli(["prepare", "--from", "transforms", js, "-o", tmp_path / "s", "--kind", "object",

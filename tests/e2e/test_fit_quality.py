@@ -1,6 +1,6 @@
 """Issue 5's quality bar on the built-in synthetic object, cpu profile (slow: ~12 minutes on 2 cores).
 
-Run with `python3 -m pytest -q -m slow tests/test_fit_quality.py`.
+Run with `python3 -m pytest -q -m slow tests/e2e/test_fit_quality.py`.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ from neudon_core.method.config import PRESETS
 from neudon_core.method.stages import stage_settings, switch_step
 from neudon_core.train.trainer import Trainer
 
-from conftest import TINY
+from helpers import TINY
 
 
 def tiny(preset="neudonatello", iters=20, extra=()):

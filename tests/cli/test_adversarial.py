@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from neudon_core.scene.conventions import opencv_to_opengl
-from test_readers_util import ring_cameras, run_cli
+from helpers import ring_cameras, run_cli
 
 W, H, F = 48, 32, 40.0
 
@@ -281,7 +281,7 @@ def test_dtu_bad_world_mat_is_one_line_and_writes_nothing(tmp_path, monkeypatch,
 
 
 def test_fit_never_overwrites_another_runs_files(tiny_scene, tmp_path):
-    from conftest import TINY
+    from helpers import TINY
 
     from neudon_core.errors import InputError
     from neudon_core.train import fit, resolve_config

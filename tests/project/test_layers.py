@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import ast
 
-from conftest import REPO
+from helpers import REPO
 
 CORE = REPO / "neudon_core"
 LAYERS = [
@@ -58,7 +58,7 @@ def test_every_package_has_a_layer():
     pkgs = {p.name for p in CORE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     mods = {p.stem for p in CORE.glob("*.py")}
     missing = sorted(n for n in pkgs | mods if not any(n in layer for layer in LAYERS))
-    assert not missing, f"give these a layer in tests/test_layers.py: {missing}"
+    assert not missing, f"give these a layer in tests/project/test_layers.py: {missing}"
 
 
 def test_no_upward_imports():

@@ -11,7 +11,7 @@ from neudon_core.errors import InputError
 from neudon_core.scene import Camera, Frame, Normalization, Scene
 from neudon_core.scene.conventions import c2w_to_w2c, opencv_to_opengl, opengl_to_opencv, w2c_to_c2w
 from neudon_core.scene.normalize import compute_normalization, rays_focus
-from test_readers_util import ring_cameras, write_images
+from helpers import ring_cameras, write_images
 
 
 def _scene(root, n=4) -> Scene:

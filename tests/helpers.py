@@ -1,4 +1,6 @@
-"""Tiny synthetic inputs for reader / prepare tests: cameras on a ring looking at a point, small images."""
+"""Test helpers (plain functions and values; the fixtures are in conftest.py): where the real test data
+lies with a skip when it is absent, the tiny training config, cameras and images for reader tests, the
+CLI run in-process."""
 
 from __future__ import annotations
 
@@ -6,6 +8,26 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def shared_data(*parts: str) -> Path:
+    """Path into ../shared/data; skips the calling test with a clear message when it is absent."""
+    p = SHARED_DATA.joinpath(*parts)
+    if not p.exists():
+        pytest.skip(f"shared test data not found: {p}")
+    return p
+
+
+# a tiny but complete training config (small grid and MLPs, few rays and samples): a step takes milliseconds
+TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_levels=4", "grid.log2_table=12",
+        "model.geo_hidden=16", "model.z_dim=16", "model.unc_hidden=16", "model.color_hidden=16",
+        "train.log_every=5", "train.preview_every=0", "train.eval_views=0", "train.ckpt_every=20", "train.chunk=512"]
+
+
 
 
 def look_at_c2w(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from test_adversarial import snapshot, transforms
-from test_readers_util import run_cli
+from helpers import run_cli
 
 CASES = 70  # per format: 210 mutations in all
 VALUES = [None, "abc", [], {}, True, -1, 0, 1e308, -1e308, math.nan, math.inf, -math.inf, 2**63, [1, 2], "../x.png"]
@@ -93,7 +93,7 @@ def test_fuzz_transforms(tmp_path, monkeypatch, capsys):
 def test_fuzz_cameras_sphere(tmp_path, monkeypatch, capsys):
     import cv2
 
-    from test_readers_util import ring_cameras
+    from helpers import ring_cameras
 
     rng = np.random.default_rng(1)
     scan = tmp_path / "data" / "scan"
