@@ -17,7 +17,7 @@ def preset_metavar() -> str:
     return "<" + "|".join(preset_names()) + ">"
 
 # Choices shown in --help as <a|b|c> and checked by typer (a Literal annotation: anything else is a usage
-# error, exit 2); tests/test_cli.py keeps them equal to the core's lists.
+# error, exit 2); tests/cli/test_cli.py keeps them equal to the core's lists.
 FormatName = Literal["colmap", "transforms", "nerfstudio", "instant-ngp", "blender", "dtu", "neus", "scannetpp", "tnt"]
 KindName = Literal["object", "indoor", "outdoor"]
 ProfileName = Literal["paper", "cpu"]

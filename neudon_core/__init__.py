@@ -1,6 +1,6 @@
 """neudon core: all logic behind the `neudon` CLI (scenes, fields, training, meshing, evaluation).
 
-Layers, lowest first; a module imports only its own layer and those below (tests/test_layers.py):
+Layers, lowest first; a module imports only its own layer and those below (tests/project/test_layers.py):
 
     demo, bench            the built-in demo and the benchmarks (never each other)
     pipeline               fit -> mesh -> eval of one entry, as functions
