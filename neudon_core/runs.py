@@ -55,3 +55,21 @@ def read_run_info(run_dir: str | Path) -> dict[str, Any]:
     if not isinstance(info, dict):
         raise InputError(f"{p}: unreadable run info (not a JSON object)")
     return info
+
+
+def read_log(run_dir: str | Path) -> list[tuple[str, dict[str, Any]]]:
+    """(line, record) for each line of RUN/log.jsonl that holds a JSON object; a damaged line (bad UTF-8, not
+    JSON, not an object: a kill mid-write, a hand edit) is skipped, a missing log is empty."""
+    try:
+        lines = (Path(run_dir) / LOG).read_text(errors="replace").splitlines()
+    except OSError:
+        return []
+    out = []
+    for line in lines:
+        try:
+            rec = json.loads(line)
+        except (ValueError, RecursionError):
+            continue
+        if isinstance(rec, dict):
+            out.append((line, rec))
+    return out

@@ -15,7 +15,6 @@ parts' variance above the textured parts'.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,15 +63,8 @@ def textureless_labels(kind: str, x: np.ndarray, normals: np.ndarray) -> np.ndar
 
 def stage_log_stats(run_dir: Path) -> list[dict[str, Any]]:
     """Per stage, from log.jsonl: mean share of samples below the scale bound, mean scale and variance."""
-    path = run_dir / runs.LOG
-    if not path.is_file():
-        return []
     by: dict[int, list[dict[str, Any]]] = {}
-    for line in path.read_text().splitlines():
-        try:
-            r = json.loads(line)
-        except json.JSONDecodeError:
-            continue
+    for _, r in runs.read_log(run_dir):
         if "stage" in r and "step" in r:
             by.setdefault(int(r["stage"]), []).append(r)
     out = []

@@ -445,18 +445,11 @@ def _write_info(run_dir: Path, scene: Scene, cfg: Config, step: int, status: str
 
 
 def _trim_log(run_dir: Path, step: int) -> None:
-    p = run_dir / runs.LOG
-    if not p.is_file():
+    if not (run_dir / runs.LOG).is_file():
         return
-    keep = []
-    for line in p.read_text(errors="replace").splitlines():  # a damaged line is dropped, not fatal
-        try:
-            rec = json.loads(line)
-            if isinstance(rec, dict) and rec.get("step", 0) <= step:
-                keep.append(line)
-        except (ValueError, RecursionError, TypeError):
-            continue
-    write_text(p, "".join(k + "\n" for k in keep))
+    keep = [line for line, rec in runs.read_log(run_dir)
+            if isinstance(rec.get("step", 0), (int, float)) and rec.get("step", 0) <= step]
+    write_text(run_dir / runs.LOG, "".join(k + "\n" for k in keep))
 
 
 def extended_config(saved: Config, step: int, iters: int) -> Config:
@@ -650,19 +643,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
 
 
 def _log_records(run_dir: Path) -> list[dict]:
-    try:
-        lines = (run_dir / runs.LOG).read_text(errors="replace").splitlines()
-    except OSError:
-        return []
-    out = []
-    for line in lines:
-        try:
-            rec = json.loads(line)
-        except (ValueError, RecursionError):
-            continue
-        if isinstance(rec, dict):
-            out.append(rec)
-    return out
+    return [rec for _, rec in runs.read_log(run_dir)]
 
 
 class _Null:
