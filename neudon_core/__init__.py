@@ -6,10 +6,10 @@ Layers, lowest first; a module imports only its own layer and those below (tests
     pipeline               fit -> mesh -> eval of one entry, as functions
     report                 pictures and tables of results
     train | mesh | evaluate  training; marching cubes and exports; metrics (kept apart from each other)
-    render, checkpoint, synthetic   volume rendering along rays; checkpoints and a trained run as a field;
-                           the built-in scenes with ground truth
-    scene, fields, method, optim   the scene model, readers and SfM; the neural fields; the run config with
-                           its schedules and stages; the lazy optimiser
+    render, checkpoint, synthetic, sfm   volume rendering along rays; checkpoints and a trained run as a
+                           field; the built-in scenes with ground truth; structure from motion (pycolmap)
+    scene, fields, method, optim   the scene model and its formats (readers, writers); the neural fields;
+                           the run config with its schedules and stages; the lazy optimiser
     errors, atomic, progress, memory, device, presets, runs, raycast   shared basics and plain data
 """
 

@@ -120,7 +120,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                                help="Record the background model for fit."),
     ) -> None:
         """Make a scene folder (images/, masks/, scene.json) from photos or from an existing dataset."""
-        from neudon_core.scene.readers import ReaderOptions, read_scene
+        from neudon_core.scene.formats import ReaderOptions, read_scene
 
         from neudon_core.errors import ConfigError
         from neudon_core.scene.model import BACKGROUND_MODELS
@@ -152,7 +152,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             scene = read_scene(from_, path, output, opts, force=force)
             results.print(_summary(scene))
             return
-        from neudon_core.scene.prepare import SfmConfig, prepare
+        from neudon_core.sfm.prepare import SfmConfig, prepare
 
         cfg = SfmConfig(
             max_image_size=max_image_size, matcher=matcher, camera_mode=camera_mode, min_registered_fraction=min_registered,

@@ -77,7 +77,7 @@ def capture(name: str) -> Capture:
 
 def prepare_capture(c: Capture, data: Path, out: Path) -> tuple[Path, float]:
     """The scene folder of a capture (made once; reused while its scene.json is there)."""
-    from ..scene.readers import ReaderOptions, read_scene
+    from ..scene.formats import ReaderOptions, read_scene
 
     scene_dir = out / "scenes" / c.name
     if (scene_dir / "scene.json").is_file():
@@ -90,7 +90,7 @@ def prepare_capture(c: Capture, data: Path, out: Path) -> tuple[Path, float]:
     t = time.perf_counter()
     opts = ReaderOptions(kind=c.kind, masks=c.masks)
     if c.reader == "sfm":
-        from ..scene.prepare import SfmConfig, prepare
+        from ..sfm.prepare import SfmConfig, prepare
 
         prepare(src, scene_dir, SfmConfig(), opts)
     else:

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..progress import console
-from ..scene.tntlog import read_log
+from ..scene.formats.tntlog import read_log
 from .metrics import GeometryMetrics, check_threshold, metrics_from_distances, nearest_distances, warn_if_frames_differ
 from .surfaces import Surface, sample_points
 

@@ -1,4 +1,5 @@
-"""Scenes: the model (`scene.json`), readers for existing formats, SfM `prepare`, the synthetic generator."""
+"""Scenes: the model (`scene.json`, cameras, normalisation, pixels) and, in `formats`, the readers and writers of
+existing dataset layouts. SfM from photos lives in `neudon_core.sfm`, the built-in scenes in `neudon_core.synthetic`."""
 
 from .model import Camera, Frame, Normalization, Scene, validate
 

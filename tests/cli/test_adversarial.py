@@ -78,7 +78,7 @@ def test_two_spellings_of_one_image_are_one_image(tmp_path, monkeypatch, capsys)
 def test_colmap_image_names_cannot_climb_out(tmp_path, monkeypatch, capsys):
     import pycolmap
 
-    from neudon_core.scene.readers import ReaderOptions, export_colmap, read_scene
+    from neudon_core.scene.formats import ReaderOptions, export_colmap, read_scene
 
     good = read_scene("transforms", transforms(tmp_path / "ds"), tmp_path / "good", ReaderOptions(test_every=0))
     model = export_colmap(good, tmp_path / "proj" / "sparse")
@@ -96,7 +96,7 @@ def test_colmap_image_names_cannot_climb_out(tmp_path, monkeypatch, capsys):
 
 
 def test_prepare_in_place_is_refused(tmp_path, monkeypatch, capsys):
-    from neudon_core.scene.readers import ReaderOptions, export_colmap, read_scene
+    from neudon_core.scene.formats import ReaderOptions, export_colmap, read_scene
 
     good = read_scene("transforms", transforms(tmp_path / "ds"), tmp_path / "good", ReaderOptions(test_every=0))
     proj = tmp_path / "proj"
@@ -245,7 +245,7 @@ def test_colmap_counts_beyond_the_file_are_refused_before_pycolmap(tmp_path, mon
     """A count of 2^62 used to make pycolmap allocate until the machine ran out of memory."""
     import struct
 
-    from neudon_core.scene.readers import ReaderOptions, export_colmap, read_scene
+    from neudon_core.scene.formats import ReaderOptions, export_colmap, read_scene
 
     good = read_scene("transforms", transforms(tmp_path / "ds"), tmp_path / "good", ReaderOptions(test_every=0))
     model = export_colmap(good, tmp_path / "model")
@@ -502,7 +502,7 @@ def test_a_failure_inside_a_staged_scene_names_the_output_folder(tmp_path, monke
 
 
 def test_a_bug_is_one_line_with_where_it_happened(tmp_path, monkeypatch, capsys):
-    import neudon_core.scene.readers as readers
+    import neudon_core.scene.formats as readers
 
     def broken(*a, **k):
         return 1 / 0

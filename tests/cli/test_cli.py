@@ -95,7 +95,7 @@ def test_cli_choices_match_the_core_and_are_listed_in_help(tmp_path):
 
     from neudon_cli import helptext as H
     from neudon_core.scene.model import BACKGROUND_MODELS, KINDS
-    from neudon_core.scene.readers import READERS
+    from neudon_core.scene.formats import READERS
     from neudon_core.method.config import PROFILES
 
     assert set(get_args(H.FormatName)) == set(READERS)

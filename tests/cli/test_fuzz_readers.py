@@ -121,7 +121,7 @@ def test_fuzz_cameras_sphere(tmp_path, monkeypatch, capsys):
 
 
 def test_fuzz_colmap_binaries(tmp_path, monkeypatch, capsys):
-    from neudon_core.scene.readers import ReaderOptions, export_colmap, read_scene
+    from neudon_core.scene.formats import ReaderOptions, export_colmap, read_scene
 
     rng = np.random.default_rng(2)
     good = read_scene("transforms", transforms(tmp_path / "src"), tmp_path / "data" / "good", ReaderOptions(test_every=0))

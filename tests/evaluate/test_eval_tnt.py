@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from neudon_core.errors import InputError
 from neudon_core.evaluate.surfaces import Surface, apply_transform
 from neudon_core.evaluate.tnt import TNT_TAU, TntConfig, evaluate_tnt, read_crop_volume, scene_tau, similarity_parts, tnt_files
-from neudon_core.scene.tntlog import write_log
+from neudon_core.scene.formats.tntlog import write_log
 
 NAME = "Barn"  # any official scene name: its tau (0.01) is what the test runs at
 SIZE = 0.4  # scene scale: keeps the GT samples denser than tau / 2 with few points

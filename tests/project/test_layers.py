@@ -12,7 +12,7 @@ CORE = REPO / "neudon_core"
 LAYERS = [
     {"errors", "atomic", "progress", "memory", "device", "presets", "runs", "raycast", "__init__"},
     {"scene", "fields", "method", "optim"},
-    {"render", "checkpoint", "synthetic"},
+    {"render", "checkpoint", "synthetic", "sfm"},
     {"train", "mesh", "evaluate"},
     {"report"},
     {"pipeline"},

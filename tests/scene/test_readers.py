@@ -9,7 +9,7 @@ import numpy as np
 from helpers import shared_data
 from neudon_core.scene import Scene
 from neudon_core.scene.conventions import opengl_to_opencv
-from neudon_core.scene.readers import ReaderOptions, read_scene
+from neudon_core.scene.formats import ReaderOptions, read_scene
 
 
 def _in_mask(scene: Scene, point_world: np.ndarray) -> list[bool]:
@@ -49,7 +49,7 @@ def test_figurine_colmap_points_reproject_below_one_pixel(tmp_path):
     src = shared_data("figurine_colmap")
     scene = read_scene("colmap", src, tmp_path / "s")
     assert len(scene.frames) == 23 and scene.source["num_points"] == 1443
-    from neudon_core.scene.readers.colmap import load_reconstruction
+    from neudon_core.scene.formats.colmap import load_reconstruction
 
     rec = load_reconstruction(src / "sparse")
     by_name = {f.file.split("/", 1)[1]: f for f in scene.frames}

@@ -11,8 +11,8 @@ import pytest
 from neudon_core.errors import InputError
 from neudon_core.scene import Camera, Frame, Normalization, Scene
 from neudon_core.scene.conventions import opencv_to_opengl
-from neudon_core.scene.readers import ReaderOptions, export_colmap, export_transforms, read_scene
-from neudon_core.scene.tntlog import read_log, write_log
+from neudon_core.scene.formats import ReaderOptions, export_colmap, export_transforms, read_scene
+from neudon_core.scene.formats.tntlog import read_log, write_log
 from helpers import look_at_c2w, ring_cameras, write_images
 
 W, H, F = 48, 32, 40.0

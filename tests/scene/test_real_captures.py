@@ -263,11 +263,11 @@ def test_colour_loss_inside_masks_when_the_outside_is_not_one_colour(masked, tmp
 
 
 def test_prepare_can_drop_masks_and_record_a_background(tmp_path):
-    from neudon_core.scene.readers import ReaderOptions
-    from neudon_core.scene.readers.common import finish_scene
+    from neudon_core.scene.formats import ReaderOptions
+    from neudon_core.scene.formats.common import finish_scene
     from neudon_core.scene.model import Camera, Frame
     from neudon_core.scene.images import write_image
-    from neudon_core.scene.readers.common import write_mask
+    from neudon_core.scene.formats.common import write_mask
 
     out = tmp_path / "scene"
     frames = []
@@ -349,7 +349,7 @@ def test_bench_real_entry_end_to_end(unmasked, tmp_path, monkeypatch):
     import json
 
     from neudon_core.bench import real
-    from neudon_core.scene.readers.transforms import export_transforms
+    from neudon_core.scene.formats.transforms import export_transforms
 
     export_transforms(Scene.load(unmasked), unmasked / "transforms.json")
     cap = real.Capture("tiny", unmasked.name, "transforms", "transforms.json", what="tiny synthetic")

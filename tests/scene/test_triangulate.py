@@ -27,7 +27,7 @@ def test_icl_room_gets_its_extent_from_triangulated_points(tmp_path):
     """transforms.json brings poses, no points: the reference scan must land inside the [-1, 1]^3 box."""
     import trimesh
 
-    from neudon_core.scene.readers import ReaderOptions, read_scene
+    from neudon_core.scene.formats import ReaderOptions, read_scene
 
     src = shared_data("icl_livingroom1")
     sc = read_scene("transforms", src / "transforms.json", tmp_path / "scene", ReaderOptions(kind="indoor"))

@@ -89,7 +89,7 @@ def _scene_with_depth(tmp_path, distorted: bool = False, depth_size=None):
 
 def test_transforms_reader_keeps_depth_in_world_units(tmp_path):
     from neudon_core.scene.model import Scene
-    from neudon_core.scene.readers import ReaderOptions, read_scene
+    from neudon_core.scene.formats import ReaderOptions, read_scene
 
     src = _scene_with_depth(tmp_path)
     sc = read_scene("transforms", src / "transforms.json", tmp_path / "scene", ReaderOptions(kind="object"))
@@ -102,7 +102,7 @@ def test_transforms_reader_keeps_depth_in_world_units(tmp_path):
 
 
 def test_lidar_sized_depth_is_brought_to_the_image_size_and_undistorted(tmp_path):
-    from neudon_core.scene.readers import ReaderOptions, read_scene
+    from neudon_core.scene.formats import ReaderOptions, read_scene
 
     src = _scene_with_depth(tmp_path, distorted=True, depth_size=(16, 12))
     sc = read_scene("transforms", src / "transforms.json", tmp_path / "scene", ReaderOptions(kind="object"))
@@ -114,7 +114,7 @@ def test_lidar_sized_depth_is_brought_to_the_image_size_and_undistorted(tmp_path
 
 def test_depth_of_another_aspect_ratio_is_one_line(tmp_path):
     from neudon_core.errors import InputError
-    from neudon_core.scene.readers import ReaderOptions, read_scene
+    from neudon_core.scene.formats import ReaderOptions, read_scene
 
     src = _scene_with_depth(tmp_path, depth_size=(20, 20))
     with pytest.raises(InputError, match="aspect ratio"):
@@ -123,7 +123,7 @@ def test_depth_of_another_aspect_ratio_is_one_line(tmp_path):
 
 def test_depth_priors_without_depth_maps_is_one_line(tmp_path):
     from neudon_core.scene.model import Scene
-    from neudon_core.scene.readers import ReaderOptions, read_scene
+    from neudon_core.scene.formats import ReaderOptions, read_scene
     from neudon_core.train.trainer import check_priors
 
     src = _scene_with_depth(tmp_path)

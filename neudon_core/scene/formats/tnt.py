@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ...errors import InputError
 from ..model import Scene
-from ..tntlog import read_log, write_log
+from .tntlog import read_log, write_log
 from .colmap import find_images, find_model, load_reconstruction, reconstruction_to_scene
 from .common import ReaderOptions, copy_file, require_dir
 

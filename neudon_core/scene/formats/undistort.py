@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
+from ...errors import InputError
 
 # COLMAP parameter order per model (https://colmap.github.io/cameras.html).
 _MODELS = {

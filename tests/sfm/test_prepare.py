@@ -10,7 +10,7 @@ import pytest
 
 from helpers import shared_data
 from neudon_core.errors import ConfigError
-from neudon_core.scene.prepare import SfmConfig, choose_matcher, looks_like_video
+from neudon_core.sfm.prepare import SfmConfig, choose_matcher, looks_like_video
 from helpers import ring_cameras, run_cli, write_images
 
 
@@ -139,7 +139,7 @@ def test_alignment_error_detects_wrong_cameras():
 @pytest.mark.slow
 def test_fox_sfm_recovers_cameras(tmp_path):
     images = shared_data("fox", "images")
-    from neudon_core.scene.prepare import prepare
+    from neudon_core.sfm.prepare import prepare
 
     scene, rep = prepare(images, tmp_path / "fox-scene")
     assert rep.registered >= 60 and rep.images_total == 67

@@ -16,8 +16,8 @@ import tempfile
 from pathlib import Path
 from typing import Iterator, Sequence
 
-from ..errors import InputError, NeudonError
-from .model import FORMAT, SCENE_FILE
+from ...errors import InputError, NeudonError
+from ..model import FORMAT, SCENE_FILE
 
 STAGE_PREFIX = ".neudon-stage-"
 OLD_PREFIX = ".neudon-old-"

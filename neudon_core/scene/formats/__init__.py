@@ -1,4 +1,5 @@
-"""Readers: each turns one existing dataset format into a complete scene folder (images/, masks/, scene.json).
+"""Formats: each reader turns one existing dataset format into a complete scene folder (images/, masks/,
+scene.json); the writers beside them export a scene (COLMAP, transforms.json, T&T logs) or stage a new one.
 
 `READERS` maps the `neudon prepare --from KIND` names to functions `(path, out, opts) -> Scene`.
 """
@@ -11,7 +12,7 @@ from typing import Callable
 from ...errors import ConfigError
 from ..model import Scene
 from .colmap import export_colmap, read_colmap, scene_to_reconstruction
-from ..output import staged_scene
+from .output import staged_scene
 from .common import ReaderOptions
 from .dtu import read_dtu
 from .scannetpp import read_scannetpp

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import write_text
-from ..errors import InputError
+from ...atomic import write_text
+from ...errors import InputError
 
 
 def read_log(path: str | Path) -> list[np.ndarray]:

@@ -18,10 +18,10 @@ from typing import Any, Callable
 
 from ..errors import ConfigError, InputError
 from ..progress import make_progress
-from .model import Scene
-from .output import check_output, staged_scene
-from .readers.colmap import load_reconstruction, reconstruction_to_scene
-from .readers.common import ReaderOptions, check_images, list_images, require_count
+from ..scene.model import Scene
+from ..scene.formats.output import check_output, staged_scene
+from ..scene.formats.colmap import load_reconstruction, reconstruction_to_scene
+from ..scene.formats.common import ReaderOptions, check_images, list_images, require_count
 
 MATCHERS = ("auto", "exhaustive", "sequential")
 MAPPERS = ("incremental", "global")  # global: GLOMAP inside pycolmap (faster on large sets)
@@ -239,7 +239,7 @@ def prepare(
 ) -> tuple[Scene, SfmReport]:
     """Photos -> scene folder at `out` via pycolmap SfM (kind "object" unless `opts.kind` says otherwise).
 
-    The scene is built aside and swapped in when complete (scene.output); `force` replaces an older scene."""
+    The scene is built aside and swapped in when complete (scene.formats.output); `force` replaces an older scene."""
     import pycolmap
 
     cfg = cfg or SfmConfig()

@@ -20,7 +20,7 @@ from ...atomic import write_json
 from ...errors import InputError
 from ..conventions import opencv_to_opengl, opengl_to_opencv
 from ..model import Camera, Frame, Scene, check_intrinsics
-from ..undistort import Lens, undistort, undistort_depth, undistorted_pinhole
+from .undistort import Lens, undistort, undistort_depth, undistorted_pinhole
 from .common import (
     ReaderOptions,
     check_images,
