@@ -22,10 +22,9 @@ def init_radius(m, camera_centers) -> float:
     """Radius of the inside-out init sphere: every camera must start in free space.
 
     Why: a camera that starts inside the solid side renders every ray opaque at its first sample, and the
-    colour network can paint the image right there, so nothing pushes the surface away again. On the
-    built-in room the old fixed radius 0.5 left 28 % of the cameras inside (noisy 64-wide init) and 60 %
-    at the end of the fit (F1@0.01 0.03). The 25 % margin keeps them well clear of the init surface (the
-    inside-out init is within ~2 % of a sphere, see GeometryNet._geometric_init).
+    colour network can paint the image right there, so nothing pushes the surface away again
+    (examples/design-notes.md). The 25 % margin keeps them well clear of the init surface (the inside-out
+    init is within ~2 % of a sphere, see GeometryNet._geometric_init).
     """
     if m.indoor_radius > 0:
         return float(m.indoor_radius)

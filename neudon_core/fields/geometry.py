@@ -1,7 +1,7 @@
 """Geometry network phi_g: (x, grid features) -> mean SDF f and feature z, with its exact gradient.
 
-The gradient is built in the forward pass (grid Jacobian + MLP chain rule): measured 11x faster than
-autograd double backward on CPU, and still differentiable w.r.t. every parameter (for the eikonal loss).
+The gradient is built in the forward pass (grid Jacobian + MLP chain rule): far cheaper than autograd's double
+backward on CPU (examples/design-notes.md), and still differentiable w.r.t. every parameter (for the eikonal loss).
 """
 
 from __future__ import annotations
@@ -33,11 +33,9 @@ class GeometryNet(nn.Module):
         """SAL/IDR sphere init: f(x) ~ |x| - r (or r - |x| seen from inside a room).
 
         Inside-out, the hidden units' xyz weights point along a randomly rotated Fibonacci sphere instead of
-        IDR's Gaussian draws: sum_k relu(u_k . x) is then a quadrature of |x| * h / 4. Why: with the cpu
-        profile's 64 units the Gaussian init deviates from the sphere by up to 21 % of |x| (1.5 % with the
-        lattice), so a sphere meant to enclose every camera of a room still left some on the solid side.
-        Objects keep IDR's draws, the demo's measured configuration: one demo-object fit with the lattice
-        grew a hidden interior shell (F1@0.005 0.62 vs 0.80, one run each; trajectory or init, not settled).
+        IDR's Gaussian draws: sum_k relu(u_k . x) is then a quadrature of |x| * h / 4. Why: with few hidden
+        units the Gaussian init is far from a sphere, so a sphere meant to enclose every camera of a room left
+        some on the solid side. Objects keep IDR's draws, the demo's measured configuration (examples/design-notes.md).
         """
         h = self.lin1.out_features
         if inside_out:

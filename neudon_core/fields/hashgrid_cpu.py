@@ -136,8 +136,8 @@ if AVAILABLE:
                 _prefetch_row(arr, idx[lvl, n + _AHEAD, c])
 
     # -- forward: corner rows and weights in one vectorisable pass, then the gather ------------------------
-    # (one fused loop that hashes and gathers per point measured 4x slower: the gather's loads stall the
-    # index maths; split, the index pass runs at ~1 ns per corner and the gather near the memory floor)
+    # (split because one fused loop that hashes and gathers per point is slower: the gather's loads stall the
+    # index maths; examples/design-notes.md)
     @njit(cache=True, parallel=True)
     def _rows_weights(x, res, offsets, hashed, mask, bound, n_active, rows, w):
         for n in prange(x.shape[0]):
@@ -377,7 +377,7 @@ def _level_order(n: int) -> np.ndarray:
 
 
 _NO_GRAD_CHUNK = 16384  # points per pass when nothing is kept for a backward (mesh extraction): bounded scratch
-_GATHER_CHUNK = 512  # points per level-major block of the gather (measured best of 256..8192 at the paper size)
+_GATHER_CHUNK = 512  # points per level-major block of the gather (the best of 256..8192: examples/design-notes.md)
 
 
 class LevelMeta:

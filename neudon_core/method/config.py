@@ -117,7 +117,7 @@ class LossConfig:
     mask: float = 0.1  # silhouette loss weight where masks are present
     rgb_region: str = "auto"  # all | mask (colour losses inside the masks only, NeuS) | auto: mask unless the
     # masked-out pixels show one colour (then that colour is a target too, as on the demo's white backdrop)
-    mask_kind: str = "opacity"  # opacity (NeuS) | sdf: zero level vs mask (IDR); sdf measured worse on the demo
+    mask_kind: str = "opacity"  # opacity (NeuS) | sdf: zero level vs mask (IDR; worse on the demo)
     adaptive: bool = True  # uncertainty-adaptive weights on eikonal and smoothness (stage 2)
     adaptive_stage1: bool = False
     mu: float = 0.8

@@ -94,8 +94,7 @@ def curvature_weight(cfg, step: int) -> float:
     """Neuralangelo's curvature weight: ramped up over the lr warm-up, then divided by growth^(active - 1).
 
     Why the decay: the Laplacian of a finer field is larger, so a fixed weight ends up smoothing away the
-    detail the new levels add (measured on the built-in room: with the fixed 5e-4 the learned NeuS scale
-    stayed at 0.06 instead of falling below 0.01, F1@0.01 0.05). Neuralangelo applies the undecayed weight
+    detail the new levels add (examples/design-notes.md). Neuralangelo applies the undecayed weight
     during the warm-up and the decayed one after it; here the decay applies throughout, so the weight
     never jumps.
     """

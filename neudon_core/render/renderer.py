@@ -127,7 +127,7 @@ def _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb,
     return full.index_put((idx,), c).reshape(R, S, N, 3), idx.numel() / (R * S)
 
 
-MC_WEIGHT_MIN = 1e-3  # measured on the demo at step 3: 48 % of the samples above it (64 % above 1e-4)
+MC_WEIGHT_MIN = 1e-3  # per-draw colours only for samples some draw weights above this (examples/design-notes.md)
 
 
 def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor,

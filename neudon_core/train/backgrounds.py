@@ -5,7 +5,7 @@
 - objects without masks in a real surrounding, and outdoor scenes: NeRF++ outside the unit sphere;
 - indoor scenes: none (the room closes around the cameras).
 Without a background model an unmasked object's rays that miss it composite to black, and the SDF has to
-paint the backdrop with geometry (PSNR 7 dB, variance running away); that is the failure this avoids.
+paint the backdrop with geometry and its variance runs away; that is the failure this avoids (examples/design-notes.md).
 A choice recorded in scene.json (`prepare --bg-model`) or given with `--set render.background=` wins.
 """
 

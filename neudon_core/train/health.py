@@ -74,9 +74,8 @@ class HealthCheck:
                 out += self._warn("psnr", f"training PSNR is {last:.1f} dB at step {step} (it was {first:.1f} dB at the "
                                           f"start): the fit is not working. Likely cause: {self._causes()}")
         # phi_u's own output running away (the bound keeps what is used finite; this says why it is pinned there)
-        # Only beside a failing fit: on healthy runs phi_u asks for 10^3-10^4 x its bound too (clean unmasked
-        # object 2750x, icl_livingroom1 1522x at 32 dB / 27 dB), so alone it is the method's normal state at the
-        # cpu profile (the uncertainty issue), not news a user can act on.
+        # Only beside a failing fit: on healthy runs phi_u asks for far more than its bound too, so alone it is the
+        # method's normal state at the cpu profile, not news a user can act on (examples/design-notes.md).
         cap, raw = rec.get("var_cap", 0.0), rec.get("var_raw_mean", 0.0)
         failing = bool(self._psnr) and float(np.median([p for _, p in self._psnr[-8:]])) < hc.var_psnr_db
         if cap and raw > hc.var_runaway * cap and step >= hc.var_frac * iters and failing:

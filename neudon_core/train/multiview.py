@@ -155,7 +155,7 @@ def surface_crossing(f: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, to
     t1 = t.gather(1, (i + 1)[:, None])[:, 0]
     # t = t0 + f0 * (t1 - t0) / (f0 - f1), with the inverse slope held fixed: the gradient then moves the zero
     # along the ray by f0's change (bounded), not by 1 / (f0 - f1)^2, which blows up where two samples have
-    # nearly the same SDF (measured: the geo-neus fit on icl diverged at the step the term came on)
+    # nearly the same SDF (a geo-neus fit diverged on it: examples/design-notes.md)
     den = (f0 - f1).detach()
     slope = ((t1 - t0) / torch.where(den > 1e-9, den, torch.full_like(den, 1e-9))).clamp(max=10.0)
     step = (f0 * slope).clamp(min=torch.zeros_like(t0), max=(t1 - t0))
