@@ -121,10 +121,7 @@ def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     run_dir = check_run(run_dir)
     dev = pick_device(None if device is None else str(device))
     info = read_run_info(run_dir)
-    try:
-        cfg = Config.from_dict(json.loads((run_dir / CONFIG).read_text()))
-    except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
-        raise InputError(f"{run_dir / CONFIG}: unreadable config ({type(e).__name__}: {str(e)[:100]})") from None
+    cfg = Config.load(run_dir / CONFIG)
     if not isinstance(info.get("scene"), str):
         raise InputError(f"{run_dir / RUN_INFO}: names no scene (\"scene\": the scene folder it was trained on)")
     scene = Scene.load(info["scene"], check_files=False)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import InputError
+from .jsonfile import read_json
 
 CONFIG = "config.json"
 RUN_INFO = "run.json"
@@ -47,14 +48,7 @@ def check_run(run_dir: str | Path, need_checkpoint: bool = True) -> Path:
 
 
 def read_run_info(run_dir: str | Path) -> dict[str, Any]:
-    p = Path(run_dir) / RUN_INFO
-    try:
-        info = json.loads(p.read_text())
-    except (OSError, ValueError, RecursionError) as e:
-        raise InputError(f"{p}: unreadable run info ({e})") from None
-    if not isinstance(info, dict):
-        raise InputError(f"{p}: unreadable run info (not a JSON object)")
-    return info
+    return read_json(Path(run_dir) / RUN_INFO, "run info")
 
 
 def read_log(run_dir: str | Path) -> list[tuple[str, dict[str, Any]]]:

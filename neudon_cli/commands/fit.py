@@ -81,13 +81,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             from neudon_core.method.config import Config
 
             if cfg is None:  # --resume alone: the run's own config
-                from neudon_core.errors import InputError
                 from neudon_core.runs import CONFIG
 
-                try:
-                    cfg = Config.from_dict(json.loads((run_dir / CONFIG).read_text()))
-                except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
-                    raise InputError(f"{run_dir / CONFIG}: cannot read the run's config ({type(e).__name__})") from None
+                cfg = Config.load(run_dir / CONFIG)
             print(json.dumps(cfg.to_dict(), indent=2))
             return
 

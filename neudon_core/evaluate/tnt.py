@@ -25,7 +25,6 @@ are all the cameras, and its threads make the result differ between calls with o
 from __future__ import annotations
 
 import copy
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..jsonfile import read_json
 from ..progress import console
 from ..scene.formats.tntlog import read_log
 from .metrics import GeometryMetrics, check_threshold, metrics_from_distances, nearest_distances, warn_if_frames_differ
@@ -124,10 +124,7 @@ def read_crop_volume(path: str | Path):
     import open3d as o3d
 
     path = Path(path)
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError) as e:
-        raise InputError(f"{path}: unreadable crop volume ({e})") from None
+    d = read_json(path, "crop volume", expect=None)
     need = ("bounding_polygon", "orthogonal_axis", "axis_min", "axis_max")
     missing = [k for k in need if not isinstance(d, dict) or k not in d]
     if missing:

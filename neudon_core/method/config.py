@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from .. import presets as registry
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
+from ..jsonfile import read_json
 from ..fields.grid_spec import HashGridConfig as GridConfig  # one grid config: the run's `grid` section
 from ..presets import MONOSDF_DEPTH_SCALE, PRIOR_WEIGHTS, preset_names, profile_names
 
@@ -200,6 +201,15 @@ class Config:
                 continue
             _set(cfg, key, value, source="config.json")
         return cfg
+
+    @staticmethod
+    def load(path: str | Path) -> "Config":
+        """A run's config.json; a hand-edited one that no longer parses is one line naming the file."""
+        d = read_json(path, "run config")
+        try:
+            return Config.from_dict(d)
+        except (ValueError, TypeError, KeyError, AttributeError) as e:
+            raise InputError(f"{path}: not a run config ({type(e).__name__}: {str(e)[:100]})") from None
 
 
 # ---- profiles and presets ------------------------------------------------------------------------

@@ -9,7 +9,6 @@ Conventions (documented once, used everywhere):
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -18,6 +17,7 @@ import numpy as np
 
 from ..atomic import write_json
 from ..errors import InputError
+from ..jsonfile import read_json
 
 SCENE_FILE = "scene.json"
 FORMAT = "neudon-scene"
@@ -300,12 +300,7 @@ class Scene:
             raise InputError(f"{root}: scene folder does not exist")
         if not sj.is_file():
             raise InputError(f"{sj}: no scene.json (create one with `neudon prepare`)")
-        try:
-            d = json.loads(sj.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"{sj}: not valid JSON ({e})") from None
-        except RecursionError:
-            raise InputError(f"{sj}: not valid JSON (nested too deeply)") from None
+        d = read_json(sj, "scene file", expect=None)
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise InputError(f"{sj}: not a neudon scene file (missing \"format\": \"{FORMAT}\")")
         try:

@@ -489,10 +489,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             prev_info = runs.read_run_info(run_dir)
         except InputError:
             prev_info = {}
-        try:
-            saved = Config.from_dict(json.loads((run_dir / runs.CONFIG).read_text()))
-        except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
-            raise InputError(f"{run_dir / runs.CONFIG}: cannot read the run's config ({type(e).__name__}: {str(e)[:100]})") from None
+        saved = Config.load(run_dir / runs.CONFIG)
         cfg = saved if config is None else config
         _check_same_scene(run_dir, prev_info, scene)
     else:

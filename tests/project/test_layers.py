@@ -10,7 +10,7 @@ from helpers import REPO
 
 CORE = REPO / "neudon_core"
 LAYERS = [
-    {"errors", "atomic", "progress", "memory", "device", "presets", "runs", "raycast", "__init__"},
+    {"errors", "atomic", "jsonfile", "progress", "memory", "device", "presets", "runs", "raycast", "__init__"},
     {"scene", "fields", "method", "optim"},
     {"render", "checkpoint", "synthetic", "sfm"},
     {"train", "mesh", "evaluate"},

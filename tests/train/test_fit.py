@@ -185,7 +185,7 @@ def test_resume_refuses_another_scene(tiny_scene, tmp_path):
     with pytest.raises(InputError, match="trained on another scene"):
         fit(other, tmp_path / "run", None, resume=True, show_progress=False)
     (tmp_path / "run" / "config.json").write_text("{broken")
-    with pytest.raises(InputError, match="config.json: cannot read"):
+    with pytest.raises(InputError, match="config.json: not valid JSON"):
         fit(tiny_scene, tmp_path / "run", None, resume=True, show_progress=False)
 
 

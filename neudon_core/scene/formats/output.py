@@ -10,13 +10,13 @@ once it is complete and valid, so any failure leaves what was there untouched.
 from __future__ import annotations
 
 import contextlib
-import json
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Iterator, Sequence
 
 from ...errors import InputError, NeudonError
+from ...jsonfile import read_json
 from ..model import FORMAT, SCENE_FILE
 
 STAGE_PREFIX = ".neudon-stage-"
@@ -25,8 +25,8 @@ OLD_PREFIX = ".neudon-old-"
 
 def is_neudon_scene(folder: Path) -> bool:
     try:
-        d = json.loads((Path(folder) / SCENE_FILE).read_text())
-    except (OSError, ValueError, RecursionError):
+        d = read_json(Path(folder) / SCENE_FILE, "scene file", expect=None)
+    except InputError:
         return False
     return isinstance(d, dict) and d.get("format") == FORMAT
 

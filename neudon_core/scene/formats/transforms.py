@@ -7,7 +7,6 @@ pinhole; RGBA images give a mask from alpha and are composited on a background.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -18,6 +17,7 @@ import numpy as np
 
 from ...atomic import write_json
 from ...errors import InputError
+from ...jsonfile import read_json
 from ..conventions import opencv_to_opengl, opengl_to_opencv
 from ..model import Camera, Frame, Scene, check_intrinsics
 from .undistort import Lens, undistort, undistort_depth, undistorted_pinhole
@@ -57,12 +57,7 @@ class _Item:
 def _load_json(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise InputError(f"{path}: transforms file does not exist")
-    try:
-        d = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
-    except RecursionError:
-        raise InputError(f"{path}: not valid JSON (nested too deeply)") from None
+    d = read_json(path, "transforms file", expect=None)
     if not isinstance(d, dict) or not isinstance(d.get("frames"), list):
         raise InputError(f"{path}: not a transforms.json (no \"frames\" list)")
     return d
