@@ -11,7 +11,7 @@ import torch
 from .atomic import write_with
 from .errors import ConfigError, InputError
 from .runs import CONFIG, RUN_INFO, check_run, checkpoint_path, read_run_info
-from .method.config import Config, config_diff
+from .method.config import RESUME_FREE, Config, config_diff
 
 
 def rng_state() -> dict[str, Any]:
@@ -57,7 +57,7 @@ def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str,
 
 def check_same_config(path: Path, ck: dict[str, Any], cfg: Config) -> None:
     saved = Config.from_dict(json.loads(ck["config"]))
-    diff = config_diff(saved, cfg)
+    diff = {k: v for k, v in config_diff(saved, cfg).items() if k not in RESUME_FREE}
     if saved.preset != cfg.preset:
         diff["preset"] = (saved.preset, cfg.preset)
     if diff:

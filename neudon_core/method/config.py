@@ -438,6 +438,13 @@ def _coerce(value: Any, current: Any) -> Any:
     return value
 
 
+# What a resumed run may change: how often it logs, previews, checkpoints and renders its held-out views.
+# None of them touches the trained state (the held-out renders keep the RNG state), so a resume with another
+# value still equals a straight run.
+RESUME_FREE = ("train.eval_views", "train.eval_width", "train.eval_max_side", "train.eval_every",
+               "train.preview_every", "train.ckpt_every", "train.log_every")
+
+
 def config_diff(a: Config, b: Config) -> dict[str, tuple[Any, Any]]:
     """{key: (a value, b value)} for every leaf that differs (preset/profile names excluded)."""
     fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())

@@ -231,9 +231,14 @@ def test_cli_fit_and_resume_other_config(tiny_scene, tmp_path):
     assert p.returncode == 2
     lines = [x for x in p.stderr.strip().splitlines() if x.strip()]
     assert len(lines) == 1 and "another config" in lines[0] and "loss.nll" in lines[0], p.stderr
-    p = _cli("fit", tiny_scene, "-o", run, "--resume")
-    assert p.returncode == 0, p.stderr
-    assert json.loads((run / "run.json").read_text())["step"] == 6
+    p = _cli("fit", tiny_scene, "-o", run, "--resume", "--set", "loss.nll=0.5")  # on top of the run's config
+    assert p.returncode == 2 and "another config" in p.stderr and "loss.nll" in p.stderr, p.stderr
+    p = _cli("fit", tiny_scene, "-o", run, "--resume", "--eval", "none", "--set", "train.log_every=2")
+    assert p.returncode == 0, p.stderr  # what a run logs and renders may change on resume
+    info = json.loads((run / "run.json").read_text())
+    assert info["step"] == 6 and info["preset"] == "neudonatello" and info.get("psnr_test") is None
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["train"]["eval_views"] == 0 and saved["train"]["rays"] == 64  # the run's own config, TINY kept
     p = _cli("fit", tiny_scene, "-o", run, "--profile", "cpu", *sets)
     assert p.returncode == 2 and "already has a checkpoint" in p.stderr
 
