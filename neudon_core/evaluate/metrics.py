@@ -184,11 +184,19 @@ def evaluate_surfaces(
     return m
 
 
+SIZE_RATIO = 5.0  # bounding-box diagonals further apart than this: not one object in one frame
+
+
 def frames_look_mismatched(m: GeometryMetrics) -> str | None:
     """A reason string when the GT lies far from the prediction (most likely different frames)."""
     if m.points_gt is None or m.dist_pred is None:
         return None
     diag = float(np.linalg.norm(m.points_gt.max(0) - m.points_gt.min(0))) or 1.0
+    if m.points_pred is not None and len(m.points_pred) > 1:
+        ratio = float(np.linalg.norm(m.points_pred.max(0) - m.points_pred.min(0))) / diag
+        if ratio > SIZE_RATIO or ratio < 1.0 / SIZE_RATIO:  # e.g. a normalised-frame mesh against a world GT
+            return (f"the mesh is {ratio:.3g}x the size of the ground truth: the two are probably in different "
+                    "frames or units")
     med = float(np.median(m.dist_pred))
     if med > 0.1 * diag and med > 10 * m.threshold:
         return (

@@ -98,6 +98,19 @@ def test_far_apart_frames_warn(capsys):
     assert "warning" not in m.info
 
 
+def test_a_reference_in_other_units_warns(capsys):
+    """A room whose origin is on its floor, against its reference in millimetres: the floors coincide, so
+    the distances alone look like a poor reconstruction, not like another frame."""
+    room = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+    room.apply_translation((0.0, 0.0, 1.0))
+    pts = sample_points(Surface(np.asarray(room.vertices), np.asarray(room.faces)), 4000)
+    m = evaluate_points(pts, pts * 1000.0, threshold=10.0)  # silent before the size check
+    assert "0.001x the size of the ground truth" in m.info.get("warning", ""), m.info
+    assert "different frames or units" in capsys.readouterr().err
+    half = pts[pts[:, 0] > 0]  # half a room is a partial reconstruction, not another frame
+    assert "warning" not in evaluate_points(half, pts, threshold=0.01).info
+
+
 def test_bad_meshes_rejected(tmp_path):
     empty = tmp_path / "empty.ply"
     empty.write_bytes(b"")
