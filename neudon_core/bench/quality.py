@@ -223,6 +223,8 @@ def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, A
         except json.JSONDecodeError:
             same = False
         if not same or (run_dir / "bench-signature.json").is_file() and json.loads((run_dir / "bench-signature.json").read_text()) != sig:
+            console.print(f"{run_dir}: a run of other settings (its config differs from this entry's); "
+                          "removed, the entry trains from the start", highlight=False)
             shutil.rmtree(run_dir)  # a stale run of other settings: its checkpoint cannot be resumed
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "bench-signature.json", sig)

@@ -14,7 +14,7 @@ TINY = ["train.rays=64", "proposal.samples=16,8", "proposal.n_final=8", "grid.n_
 
 
 @pytest.mark.e2e
-def test_tiny_bench_runs_caches_and_rebuilds(tmp_path):
+def test_tiny_bench_runs_caches_and_rebuilds(tmp_path, capsys):
     base = dict(scenes=("room",), nmc=(), iters=20, res=32, views=8, size=32, out=tmp_path / "bq", overrides=TINY)
     r1 = run_quality_bench(QualityBenchConfig(presets=("baseline",), **base))
     (e,) = r1["entries"]
@@ -30,6 +30,11 @@ def test_tiny_bench_runs_caches_and_rebuilds(tmp_path):
     # other settings do not reuse the cached entry
     r3 = run_quality_bench(QualityBenchConfig(presets=("baseline",), cached_only=True, **{**base, "res": 48}))
     assert r3["entries"][0].get("missing")
+    # a run folder of other training settings is replaced, and the bench says so
+    capsys.readouterr()
+    r4 = run_quality_bench(QualityBenchConfig(presets=("baseline",), **{**base, "iters": 10}))
+    assert not r4["entries"][0]["cached"] and r4["entries"][0]["fit"]["step"] == 10
+    assert "a run of other settings" in capsys.readouterr().err  # the console writes to stderr
 
 
 def test_seeds_repeat_baseline_and_neudonatello_and_report_mean_and_spread(tmp_path):
