@@ -32,8 +32,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         downscale: Optional[int] = typer.Option(None, "--downscale", show_default='the profile: cpu keeps the long side <= 512 px', help="train on images shrunk by this integer "
                                                 "factor (= --set train.downscale=N; the cpu profile picks one itself)"),
         priors: Optional[str] = typer.Option(None, "--priors", show_default='none: RGB only', help="use the scene's depth maps as a prior: 'depth' "
-                                             "(MonoSDF's scale-and-shift-invariant loss, weight 0.1); the run then "
-                                             "says 'uses depth priors' and is not an RGB-only result"),
+                                             "(MonoSDF's scale-and-shift-invariant loss, weight 0.1), 'depth,normal' "
+                                             "(also MonoSDF's normal loss, weight 0.05, on the depth maps' local "
+                                             "planes); the run then says 'uses depth priors' and is not RGB-only"),
         eval_: Optional[str] = typer.Option(None, "--eval", metavar="<none|end|every:N>", show_default="end", help="held-out views: "
                                             "'end' renders them once after training, 'none' skips "
                                             "that, 'every:N' also every N steps (log.jsonl and TensorBoard)"),

@@ -104,7 +104,7 @@ class LossConfig:
     depth_target_scale: float = 1.0  # MonoSDF's code: targets x 50 + 0.5 before the fit (sets the strength;
     # fit --priors depth and preset monosdf use 50)
     depth_at: str = "mean"  # mean: the rendered (expected) depth, as MonoSDF | crossing: the SDF's zero crossing
-    normal: float = 0.0  # normal prior weight (fit --priors normal; MonoSDF 0.05): the scene's normal maps
+    normal: float = 0.0  # normal prior weight (fit --priors normal; MonoSDF 0.05): the depth maps' local planes
     points: float = 0.0  # Geo-NeuS: mean |f| at the scene's sparse SfM points (train.multiview)
     points_batch: int = 1024
     ncc: float = 0.0  # Geo-NeuS: 1 - NCC of plane-warped patches at the zero crossing, best source views

@@ -57,8 +57,11 @@ def check_priors(cfg: Config, scene: Scene) -> tuple[str, ...]:
             raise ConfigError(f"{scene.path}: depth priors (fit --priors depth, preset monosdf) need a depth map per "
                               "training image; this scene has none (prepare keeps transforms.json depth_file_path)")
         used.append("depth")
-    if cfg.loss.normal > 0:
-        raise ConfigError(f"{scene.path}: normal priors need normal maps; no reader keeps them yet (depth priors do work)")
+    if cfg.loss.normal > 0:  # from the depth maps' local planes (no reader keeps predicted normal maps yet)
+        if not scene.has_depth("train"):
+            raise ConfigError(f"{scene.path}: normal priors are taken from the depth maps (their local planes); this "
+                              "scene has none (prepare keeps transforms.json depth_file_path)")
+        used.append("normal")
     return tuple(used)
 
 
@@ -72,7 +75,7 @@ class Trainer:
         self.background_reason = resolve_background(cfg, scene)
         torch.manual_seed(cfg.train.seed)
         self.priors = check_priors(cfg, scene)
-        self.data = RaySource(scene, device, depth="depth" in self.priors)
+        self.data = RaySource(scene, device, depth="depth" in self.priors, normal="normal" in self.priors)
         self.multiview = None
         if cfg.loss.points > 0 or cfg.loss.ncc > 0 or cfg.loss.warp > 0:
             self.multiview = MultiViewTerms(cfg, scene, self.data, device)
@@ -181,6 +184,12 @@ class Trainer:
                 z = dist[ok] * batch["depth_cos"][ok]  # distance along the ray -> z-depth
                 parts["depth"] = (lc.depth, L.depth_prior(z, batch["depth"][ok], ids, len(self.data.indices),
                                                           lc.depth_align, lc.depth_target_scale))
+        if lc.normal > 0 and "normal" in batch:
+            ok = batch["normal"].abs().sum(-1) > 0.5
+            if lc.depth > 0 and "depth" in batch:
+                ok = ok & (batch["depth"] > 0)
+            if ok.sum() >= 3:  # MonoSDF's L1 + angular term on the rendered (weights' mean) normal
+                parts["normal"] = (lc.normal, L.normal_prior(out.normal[ok], batch["normal"][ok]))
         if self.multiview is not None:
             parts.update(self.multiview.parts(self.fields, batch, out, step))
         if lc.mask > 0 and "mask" in batch:

@@ -223,3 +223,63 @@ def test_fit_with_depth_at_the_crossing_logs_the_term(tmp_path):
     assert any(np.isfinite(rec.get("depth", np.nan)) for rec in logs)
     with pytest.raises(ConfigError):
         resolve_config("monosdf", "cpu", overrides=["loss.depth_at=median"])
+
+
+def test_normals_from_depth_recover_a_tilted_plane_and_skip_edges():
+    from neudon_core.scene.depth_normals import normals_from_depth
+
+    fx = fy = 40.0
+    cx, cy, h, w = 16.0, 12.0, 24, 32
+    n_true = np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0])  # faces the camera (n . p < 0)
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    ray = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], -1)
+    z = -2.0 / (ray @ n_true)  # the plane n . X = -2: depth along each ray, z-component of X = z * ray
+    z[:, 20:] *= 1.5  # a second surface behind an occlusion edge
+    z[5, 5] = 0.0  # a pixel without depth
+    n = normals_from_depth(z, fx, fy, cx, cy)
+    good = np.abs(n).sum(-1) > 0
+    assert np.allclose(n[2:-2, 2:18][good[2:-2, 2:18]], n_true, atol=1e-6)
+    assert not good[0].any() and not good[:, 19:21].any()  # borders and the occlusion edge
+    assert not good[5, 4:7].any() and not good[4:7, 5].any()  # the pixel without depth and its 4 neighbours
+    assert good.mean() > 0.7
+
+
+def test_normals_from_the_room_depth_match_its_walls(tmp_path):
+    """The built-in room's exact depth: the world normal at the centre pixel of each view is the GT face's."""
+    import open3d as o3d
+    import trimesh
+
+    from neudon_core.scene.depth_normals import normals_from_depth
+    from neudon_core.synthetic.scenes import generate_scene
+
+    sc = generate_scene(tmp_path / "s", "room", n_views=4, width=48, height=36, spp=1, progress=False)
+    mesh = trimesh.load(sc.gt_mesh_path(), process=False)
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    checked = 0
+    for i, f in enumerate(sc.frames):
+        c = f.camera
+        n = normals_from_depth(sc.load_depth(i), c.fx, c.fy, c.cx, c.cy)[18, 24]
+        if not np.abs(n).sum():
+            continue  # an edge at the centre pixel
+        o, d = c.c2w[:3, 3], c.c2w[:3, :3] @ np.array([(24.5 - c.cx) / c.fx, (18.5 - c.cy) / c.fy, 1.0])
+        hit = rs.cast_rays(o3d.core.Tensor(np.r_[o, d / np.linalg.norm(d)][None].astype(np.float32)))
+        face_n = np.asarray(mesh.face_normals[int(hit["primitive_ids"].numpy()[0])])
+        assert abs(float((c.c2w[:3, :3] @ n) @ face_n)) > 0.99
+        checked += 1
+    assert checked >= 2
+
+
+def test_fit_with_depth_and_normal_priors_logs_both(tmp_path):
+    from neudon_core.synthetic.scenes import generate_scene
+    from neudon_core.train import fit
+
+    generate_scene(tmp_path / "s", "object", n_views=6, width=32, height=32, spp=1, progress=False)
+    cfg = resolve_config("baseline", "cpu", iters=4, overrides=[*prior_overrides("depth,normal"), "train.eval_views=0",
+                                                                "train.rays=128"])
+    assert used_priors(cfg) == ("depth", "normal")
+    r = fit(tmp_path / "s", tmp_path / "run", cfg, show_progress=False)
+    assert r.status == "done"
+    logs = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert any("normal" in rec and np.isfinite(rec["normal"]) for rec in logs)
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["priors"] == ["depth", "normal"]
