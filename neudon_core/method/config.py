@@ -116,6 +116,7 @@ class LossConfig:
     mv_rays: int = 128  # rays of each batch that carry the photo-consistency terms
     mv_start: float = 0.2  # fraction of the run before they start (warping through a blob says nothing)
     mask: float = 0.1  # silhouette loss weight where masks are present
+    backdrop: float = 0.0  # ours: objects without masks on a plain backdrop: opacity -> 0 where the backdrop shows
     rgb_region: str = "auto"  # all | mask (colour losses inside the masks only, NeuS) | auto: mask unless the
     # masked-out pixels show one colour (then that colour is a target too, as on the demo's white backdrop)
     mask_kind: str = "opacity"  # opacity (NeuS) | sdf: zero level vs mask (IDR; worse on the demo)

@@ -37,6 +37,21 @@ def plain_backdrop(scene: Scene, max_images: int = 12) -> tuple[bool, np.ndarray
     return share >= PLAIN_SHARE, med, share
 
 
+def backdrop_mask(img: np.ndarray, tol: float = PLAIN_TOL) -> np.ndarray:
+    """(H, W) bool: the plain backdrop seen in this image, i.e. pixels within `tol` of the image's own border
+    median that connect to the border through such pixels. A white part inside the object is not reached,
+    so only free space in front of the backdrop is claimed (a shadow on it breaks the connection: unclaimed)."""
+    import cv2
+
+    med = np.median(border_pixels(img), axis=0)
+    near = (np.abs(img - med).max(axis=-1) <= tol).astype(np.uint8)
+    n, lab = cv2.connectedComponents(near, connectivity=4)  # label 0: the pixels not near the backdrop colour
+    keep = np.zeros(n, dtype=bool)
+    keep[np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]])] = True
+    keep[0] = False
+    return keep[lab]
+
+
 def choose_background(requested: str, scene: Scene) -> tuple[str, str, tuple[float, float, float] | None]:
     """-> (model, why, initial colour for `constant` or None)."""
     if requested != "auto":

@@ -69,6 +69,13 @@ def mask_bce(acc: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.nn.functional.binary_cross_entropy(a, mask.to(a.dtype))
 
 
+def free_space(acc: torch.Tensor) -> torch.Tensor:
+    """-log(1 - opacity) of rays known to end on the backdrop: BCE against an empty mask, one-sided."""
+    if not bool(torch.isfinite(acc).all()):
+        return acc.sum() * float("nan")
+    return -torch.log1p(-acc.clamp(0.0, 1 - 1e-4)).mean()
+
+
 def mask_sdf_bce(f: torch.Tensor, mask: torch.Tensor, eps: float) -> torch.Tensor:
     """IDR-style: a ray hits iff its smallest SDF sample is negative, a logistic of -min f / eps vs the mask.
 

@@ -75,7 +75,8 @@ class Trainer:
         self.background_reason = resolve_background(cfg, scene)
         torch.manual_seed(cfg.train.seed)
         self.priors = check_priors(cfg, scene)
-        self.data = RaySource(scene, device, depth="depth" in self.priors, normal="normal" in self.priors)
+        self.data = RaySource(scene, device, depth="depth" in self.priors, normal="normal" in self.priors,
+                              backdrop=cfg.loss.backdrop > 0 and cfg.render.background == "constant" and not scene.has_masks())
         self.multiview = None
         if cfg.loss.points > 0 or cfg.loss.ncc > 0 or cfg.loss.warp > 0:
             self.multiview = MultiViewTerms(cfg, scene, self.data, device)
@@ -192,6 +193,8 @@ class Trainer:
                 parts["normal"] = (lc.normal, L.normal_prior(out.normal[ok], batch["normal"][ok]))
         if self.multiview is not None:
             parts.update(self.multiview.parts(self.fields, batch, out, step))
+        if lc.backdrop > 0 and "backdrop" in batch and bool(batch["backdrop"].any()):
+            parts["backdrop"] = (lc.backdrop, L.free_space(out.acc[batch["backdrop"]]))
         if lc.mask > 0 and "mask" in batch:
             if lc.mask_kind == "sdf":
                 f_rays = out.f.reshape(out.weights.shape)
