@@ -96,6 +96,7 @@ class LossConfig:
     smooth: float = 0.005
     smooth_eps: float = 0.01
     smooth_form: str = "paper"  # paper: eq. 11 (n.n' - 1)^2 | l2 (ours): |n - n'|^2, second order in the angle
+    smooth_stage1: float = 0.0  # ours: smoothness already in stage 1 (the paper: stage 2 only, `smooth`)
     smooth_points: int = 4096
     lipschitz: float = 1e-5
     curvature: float = 0.0  # Neuralangelo

@@ -37,7 +37,7 @@ def stage_settings(cfg, stage: int) -> StageSettings:
             grad_mode=cfg.train.grad_stage1,
             nll=cfg.loss.nll if unc else 0.0,
             bias=True,
-            smooth=0.0,
+            smooth=cfg.loss.smooth_stage1,
             lipschitz=0.0,
             adaptive=bool(cfg.loss.adaptive and cfg.loss.adaptive_stage1 and unc),
             uncertainty_frozen=False,

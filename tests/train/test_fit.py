@@ -40,6 +40,8 @@ def test_stage_switch_changes_exactly_what_method_lists():
     assert s2.smooth == 0.005 and s2.lipschitz == 1e-5 and s1.smooth == s1.lipschitz == 0
     assert not s1.adaptive and s2.adaptive and s2.uncertainty_frozen
     assert switch_step(cfg) == 50
+    early = resolve_config("neudonatello", "cpu", 100, ["loss.smooth_stage1=0.05"])  # ours, off by default
+    assert stage_settings(early, 1).smooth == 0.05 and stage_settings(early, 2).smooth == 0.005
 
 
 def test_nll_gradient_reaches_uncertainty_only_in_stage1(tiny_scene):
