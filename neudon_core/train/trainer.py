@@ -163,6 +163,9 @@ class Trainer:
                 fb = self.fields.geometry.sdf(xb)
                 if valid is None and self.scene.kind == "object":
                     valid = out.acc.detach() > 0.5
+                if lc.bias_near_skip > 0:  # a weight peak at the near bound: solid behind it engulfs the camera
+                    past = t_star > batch["near"].reshape(t_star.shape) + lc.bias_near_skip
+                    valid = past if valid is None else valid & past
                 fb = fb[valid] if valid is not None else fb
                 if fb.numel():
                     parts["bias"] = (wb, L.bias_correction(fb))

@@ -264,6 +264,16 @@ def test_bias_weight_by_kind_and_profile():
     assert S.bias_weight(cpu, cpu.train.iters // 10, "object") == pytest.approx(0.1)
 
 
+def test_bias_near_skip_leaves_out_rays_whose_peak_is_at_the_near_bound(tiny_scene):
+    """A skip longer than every ray leaves no ray for the term; none keeps it on every masked ray."""
+    logged = {}
+    for skip in (0.0, 100.0):
+        tr = Trainer(Scene.load(tiny_scene), tiny(iters=10, extra=[f"loss.bias_near_skip={skip}"]), torch.device("cpu"))
+        tr.step_i = 2  # stage 1, the bias term's stage
+        logged[skip] = tr.step()
+    assert "bias" in logged[0.0] and "bias" not in logged[100.0]
+
+
 def test_curvature_weight_follows_neuralangelo_schedule():
     from neudon_core.method import schedules as S
     from neudon_core.method.config import resolve_config
