@@ -97,6 +97,8 @@ class LossConfig:
     smooth: float = 0.005
     smooth_eps: float = 0.01
     smooth_form: str = "paper"  # paper: eq. 11 (n.n' - 1)^2 | l2 (ours): |n - n'|^2, second order in the angle
+    manhattan: float = 0.0  # ours: rendered normals of plain pixels -> the nearest of three room axes (train/manhattan.py)
+    manhattan_from: float = 0.1  # ... from this share of the run on (the surfaces must first find their edges)
     smooth_stage1: float = 0.0  # ours: smoothness already in stage 1 (the paper: stage 2 only, `smooth`)
     smooth_points: int = 4096
     lipschitz: float = 1e-5

@@ -9,6 +9,7 @@ from ..memory import check_memory
 from ..render.rays import camera_arrays, near_far_box, near_far_sphere, pixel_rays
 from ..scene.depth_normals import normals_from_depth
 from .backgrounds import backdrop_mask
+from .manhattan import plain_pixels
 
 PIXEL_BYTES = 10  # host bytes per training pixel at the peak: RGB and mask kept (4), concatenation copies (4), slack
 
@@ -17,14 +18,14 @@ class RaySource:
     """All training pixels (uint8 RGB, optional mask) of a scene, with per-image cameras on `device`."""
 
     def __init__(self, scene, device: torch.device, split: str = "train", depth: bool = False, normal: bool = False,
-                 backdrop: bool = False):
+                 backdrop: bool = False, plain: bool = False):
         self.scene = scene
         self.device = device
         self.indices = scene.split_indices(split)
         intr, c2w = camera_arrays(scene, self.indices)
         self.intr = torch.tensor(intr, dtype=torch.float32, device=device)
         self.c2w = torch.tensor(c2w, dtype=torch.float32, device=device)
-        rgbs, masks, depths, normals, backdrops, sizes = [], [], [], [], [], []
+        rgbs, masks, depths, normals, backdrops, plains, sizes = [], [], [], [], [], [], []
         have_masks = all(scene.frames[i].mask is not None for i in self.indices)
         px = sum(scene.frames[i].camera.width * scene.frames[i].camera.height for i in self.indices)
         check_memory(px * (PIXEL_BYTES + (8 if depth else 0) + (24 if normal else 0)),
@@ -38,6 +39,8 @@ class RaySource:
                 masks.append(scene.load_mask(i).reshape(-1))
             if backdrop:  # free space in front of a plain backdrop (objects without masks)
                 backdrops.append(backdrop_mask(img).reshape(-1))
+            if plain:  # no texture around the pixel (the Manhattan prior's rays)
+                plains.append(plain_pixels(img).reshape(-1))
             if depth:  # z-depth in normalised units (0: no value)
                 depths.append((scene.load_depth(i) * scene.normalization.scale).reshape(-1).astype(np.float32))
             if normal:  # world-frame unit normals of the depth map's local planes (0: no value)
@@ -49,6 +52,7 @@ class RaySource:
         self.depth = torch.from_numpy(np.concatenate(depths)).to(device) if depth else None
         self.normal = torch.from_numpy(np.concatenate(normals)).to(device) if normal else None
         self.backdrop = torch.from_numpy(np.concatenate(backdrops)).to(device) if backdrop else None
+        self.plain = torch.from_numpy(np.concatenate(plains)).to(device) if plain else None
         self.wh = torch.tensor(sizes, dtype=torch.long, device=device)
         counts = self.wh[:, 0] * self.wh[:, 1]
         self.offsets = torch.cat([torch.zeros(1, dtype=torch.long, device=device), torch.cumsum(counts, 0)])
@@ -116,6 +120,8 @@ class RaySource:
             out["normal"] = self.normal[idx]
         if self.backdrop is not None:
             out["backdrop"] = self.backdrop[idx]
+        if self.plain is not None:
+            out["plain"] = self.plain[idx]
         return out
 
 

@@ -27,6 +27,7 @@ from . import losses as L
 from ..method import schedules as S
 from .backgrounds import resolve_background
 from .health import HealthCheck
+from .manhattan import ManhattanPrior
 from .multiview import MultiViewTerms, surface_crossing
 from ..checkpoint import check_same_config, load_checkpoint, save_checkpoint, set_rng_state
 from ..method.config import Config
@@ -76,7 +77,12 @@ class Trainer:
         torch.manual_seed(cfg.train.seed)
         self.priors = check_priors(cfg, scene)
         self.data = RaySource(scene, device, depth="depth" in self.priors, normal="normal" in self.priors,
-                              backdrop=cfg.loss.backdrop > 0 and cfg.render.background == "constant" and not scene.has_masks())
+                              backdrop=cfg.loss.backdrop > 0 and cfg.render.background == "constant" and not scene.has_masks(),
+                              plain=cfg.loss.manhattan > 0)
+        self.manhattan = None
+        if cfg.loss.manhattan > 0:
+            up = -np.array([scene.normalization.c2w_normalized(f.camera.c2w)[:3, 1] for f in scene.frames]).mean(0)
+            self.manhattan = ManhattanPrior(up, device)
         self.multiview = None
         if cfg.loss.points > 0 or cfg.loss.ncc > 0 or cfg.loss.warp > 0:
             self.multiview = MultiViewTerms(cfg, scene, self.data, device)
@@ -196,6 +202,10 @@ class Trainer:
                 parts["normal"] = (lc.normal, L.normal_prior(out.normal[ok], batch["normal"][ok]))
         if self.multiview is not None:
             parts.update(self.multiview.parts(self.fields, batch, out, step))
+        if self.manhattan is not None and step >= lc.manhattan_from * cfg.train.iters:
+            v = self.manhattan.loss(out.normal, batch["plain"] & (out.acc.detach() > 0.5))
+            if v is not None:
+                parts["manhattan"] = (lc.manhattan, v)
         if lc.backdrop > 0 and "backdrop" in batch and bool(batch["backdrop"].any()):
             parts["backdrop"] = (lc.backdrop, L.free_space(out.acc[batch["backdrop"]]))
         if lc.mask > 0 and "mask" in batch:
@@ -343,7 +353,10 @@ class Trainer:
         return self.last_eval["psnr"]
 
     def state_extra(self) -> dict[str, Any]:
-        return {"nan_run": self.nan_run}
+        extra: dict[str, Any] = {"nan_run": self.nan_run}
+        if self.manhattan is not None:  # the self-refined axes: a resume must go on from them
+            extra["manhattan_axes"] = self.manhattan.axes.cpu().tolist()
+        return extra
 
 
 def downscale_factor(cfg: Config, scene: Scene) -> int:
@@ -531,6 +544,9 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         except (RuntimeError, ValueError, KeyError) as e:
             raise InputError(f"{runs.checkpoint_path(run_dir)}: checkpoint does not fit this scene/config ({(str(e).splitlines() or [type(e).__name__])[0][:120]})") from None
         trainer.step_i = int(ck["step"])
+        axes = (ck.get("extra") or {}).get("manhattan_axes")
+        if trainer.manhattan is not None and axes is not None:
+            trainer.manhattan.axes = torch.tensor(axes, dtype=torch.float32, device=dev)
         trainer.apply_stage(stage_at(cfg, trainer.step_i))
         set_rng_state(ck["rng"])
         _trim_log(run_dir, trainer.step_i)
