@@ -93,6 +93,7 @@ class LossConfig:
     bias_kinds: tuple = ("object", "indoor", "outdoor")  # scene kinds that use it (the cpu profile drops indoor)
     bias_eps: float = 5e-4
     bias_near_skip: float = 0.0  # ours: rays whose t* lies within this distance of their near bound get no bias term
+    bias_textured: bool = False  # ours: only rays of textured pixels (train/manhattan.plain_pixels) get the bias term
     bias_t: str = "argmax"  # the ray's surface point t* of the bias loss: argmax of the weights (NeuRodin) | median
     smooth: float = 0.005
     smooth_eps: float = 0.01

@@ -78,7 +78,7 @@ class Trainer:
         self.priors = check_priors(cfg, scene)
         self.data = RaySource(scene, device, depth="depth" in self.priors, normal="normal" in self.priors,
                               backdrop=cfg.loss.backdrop > 0 and cfg.render.background == "constant" and not scene.has_masks(),
-                              plain=cfg.loss.manhattan > 0)
+                              plain=cfg.loss.manhattan > 0 or cfg.loss.bias_textured)
         self.manhattan = None
         if cfg.loss.manhattan > 0:
             up = -np.array([scene.normalization.c2w_normalized(f.camera.c2w)[:3, 1] for f in scene.frames]).mean(0)
@@ -172,6 +172,8 @@ class Trainer:
                 if lc.bias_near_skip > 0:  # a weight peak at the near bound: solid behind it engulfs the camera
                     past = t_star > batch["near"].reshape(t_star.shape) + lc.bias_near_skip
                     valid = past if valid is None else valid & past
+                if lc.bias_textured:  # where nothing photometric resists it, the term only drags surfaces forward
+                    valid = ~batch["plain"] if valid is None else valid & ~batch["plain"]
                 fb = fb[valid] if valid is not None else fb
                 if fb.numel():
                     parts["bias"] = (wb, L.bias_correction(fb))

@@ -272,6 +272,11 @@ def test_bias_near_skip_leaves_out_rays_whose_peak_is_at_the_near_bound(tiny_sce
         tr.step_i = 2  # stage 1, the bias term's stage
         logged[skip] = tr.step()
     assert "bias" in logged[0.0] and "bias" not in logged[100.0]
+    tr = Trainer(Scene.load(tiny_scene), tiny(iters=10, extra=["loss.bias_textured=true"]), torch.device("cpu"))
+    tr.step_i = 2
+    batch = tr.data.sample(64)
+    assert "plain" in batch and batch["plain"].dtype == torch.bool  # the pixels the term leaves out
+    assert "bias" in tr.step()
 
 
 def test_curvature_weight_follows_neuralangelo_schedule():
