@@ -11,10 +11,10 @@ from typing import Any
 
 
 def same_train_config(old: dict[str, Any], new: dict[str, Any]) -> bool:
-    from ..method.config import Config, _flatten
+    from ..method.config import LEGACY_DEFAULTS, Config, _flatten
 
     o, n = _flatten(old), _flatten(new)
-    base = _flatten(Config().to_dict())
+    base = {**_flatten(Config().to_dict()), **LEGACY_DEFAULTS}
     for k, v in n.items():
         if k in o:
             if o[k] != v:

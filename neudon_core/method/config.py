@@ -121,7 +121,7 @@ class LossConfig:
     mv_rays: int = 128  # rays of each batch that carry the photo-consistency terms
     mv_start: float = 0.2  # fraction of the run before they start (warping through a blob says nothing)
     mask: float = 0.1  # silhouette loss weight where masks are present
-    backdrop: float = 0.0  # ours: objects without masks on a plain backdrop: opacity -> 0 where the backdrop shows
+    backdrop: float = 0.1  # ours: objects without masks on a plain backdrop: opacity -> 0 where the backdrop shows
     rgb_region: str = "auto"  # all | mask (colour losses inside the masks only, NeuS) | auto: mask unless the
     # masked-out pixels show one colour (then that colour is a target too, as on the demo's white backdrop)
     mask_kind: str = "opacity"  # opacity (NeuS) | sdf: zero level vs mask (IDR; worse on the demo)
@@ -443,6 +443,10 @@ def _coerce(value: Any, current: Any) -> Any:
         return str(value)
     return value
 
+
+# Keys whose default changed after runs without them were cached: what those runs had in effect (bench caches
+# compare a missing key with this, not with today's default).
+LEGACY_DEFAULTS: dict[str, Any] = {"loss.backdrop": 0.0}
 
 # What a resumed run may change: how often it logs, previews, checkpoints and renders its held-out views.
 # None of them touches the trained state (the held-out renders keep the RNG state), so a resume with another

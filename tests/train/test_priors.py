@@ -187,6 +187,11 @@ def test_cached_bench_entries_survive_a_new_config_key_at_its_default():
     assert not same_train_config(old, prior)  # the key is on now: the old entry did not have it
     old["loss"]["rgb"] = 2.0
     assert not same_train_config(old, new)
+    # a default that changed later: an entry without the key ran with the old value, so it does not match now
+    legacy = json.loads(json.dumps(new))
+    del legacy["loss"]["backdrop"]
+    assert new["loss"]["backdrop"] == 0.1 and not same_train_config(legacy, new)
+    assert same_train_config(legacy, resolve_config("baseline", "cpu", overrides=["loss.backdrop=0"]).to_dict())
 
 
 def test_depth_at_the_zero_crossing_is_unbiased_where_the_rendered_mean_is_not():
