@@ -74,10 +74,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         extend_to = None
         if resume and iters is not None and not (preset or profile or set_ or config is not None):
             explicit, extend_to = False, iters  # --resume --iters N alone: lengthen the run (a finished one too)
-        if resume and explicit and not (preset or profile or config is not None) and (run_dir / "config.json").is_file():
+        from neudon_core.runs import CONFIG
+
+        if resume and explicit and not (preset or profile or config is not None) and (run_dir / CONFIG).is_file():
             from neudon_core.method.config import Config
 
-            saved = Config.load(run_dir / "config.json")  # --resume --set / --eval: on top of the run's own config
+            saved = Config.load(run_dir / CONFIG)  # --resume --set / --eval: on top of the run's own config
             preset, profile, file_values = saved.preset, saved.profile, saved.to_dict()
         cfg = (resolve_config(preset or "neudonatello", profile, iters, list(set_), file_values,
                               str(config) if config is not None else "the run's config.json")
@@ -88,8 +90,6 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             from neudon_core.method.config import Config
 
             if cfg is None:  # --resume alone: the run's own config
-                from neudon_core.runs import CONFIG
-
                 cfg = Config.load(run_dir / CONFIG)
             print(json.dumps(cfg.to_dict(), indent=2))
             return

@@ -41,11 +41,12 @@ class RaySource:
                 backdrops.append(backdrop_mask(img).reshape(-1))
             if plain:  # no texture around the pixel (the Manhattan prior's rays)
                 plains.append(plain_pixels(img).reshape(-1))
+            z = scene.load_depth(i) if (depth or normal) else None  # read once: the normals come from it too
             if depth:  # z-depth in normalised units (0: no value)
-                depths.append((scene.load_depth(i) * scene.normalization.scale).reshape(-1).astype(np.float32))
+                depths.append((z * scene.normalization.scale).reshape(-1).astype(np.float32))
             if normal:  # world-frame unit normals of the depth map's local planes (0: no value)
                 c = scene.frames[i].camera
-                n_cam = normals_from_depth(scene.load_depth(i), c.fx, c.fy, c.cx, c.cy).reshape(-1, 3)
+                n_cam = normals_from_depth(z, c.fx, c.fy, c.cx, c.cy).reshape(-1, 3)
                 normals.append((n_cam @ c.c2w[:3, :3].T).astype(np.float32))
         self.rgb = torch.from_numpy(np.concatenate(rgbs)).to(device)
         self.mask = torch.from_numpy(np.concatenate(masks)).to(device) if have_masks else None
