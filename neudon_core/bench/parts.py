@@ -75,6 +75,9 @@ def run_parts(cfg: PartsConfig) -> dict[str, Any]:
         raise InputError(f"{scene.root}: the scene has no gt_mesh to measure against")
     nz = scene.normalization
     gt = trimesh.load(scene.gt_mesh_path(), process=False, force="mesh")
+    if len(getattr(gt, "faces", ())) == 0:
+        raise InputError(f"{scene.gt_mesh_path()}: the reference has no faces (a point cloud); `bench parts` needs a "
+                         "surface ground truth such as the built-in scenes' (use `neudon eval` for point references)")
     pred = trimesh.load(mesh_path, process=False, force="mesh")
     gv, pv = nz.to_normalized(np.asarray(gt.vertices)), nz.to_normalized(np.asarray(pred.vertices))
     gt_n = trimesh.Trimesh(gv, gt.faces, process=False)

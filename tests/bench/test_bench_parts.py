@@ -47,3 +47,22 @@ def test_parts_of_the_truth_and_of_a_shifted_room(tiny_room, tmp_path):
     from pathlib import Path
 
     assert Path(up["picture"]).is_file()
+
+
+def test_a_point_reference_is_refused_in_one_line(tiny_room, tmp_path):
+    """icl_livingroom1's reference is a point cloud: a clear error, not an IndexError."""
+    import shutil
+
+    from neudon_core.bench.parts import PartsConfig, run_parts
+    from neudon_core.errors import InputError
+    from neudon_core.scene.model import Scene
+
+    scene_dir = tmp_path / "scene"
+    shutil.copytree(tiny_room, scene_dir)
+    gt = Scene.load(scene_dir).gt_mesh_path()
+    mesh = trimesh.load(gt, process=False, force="mesh")
+    trimesh.PointCloud(np.asarray(mesh.vertices)).export(gt)
+    run = _run_with_mesh(tmp_path / "a", tiny_room, 0.0)
+    (run / "run.json").write_text(json.dumps({"scene": str(scene_dir), "status": "done", "step": 1}))
+    with pytest.raises(InputError, match="no faces"):
+        run_parts(PartsConfig(run=str(run), n_points=2000, views=1))
