@@ -100,6 +100,9 @@ class LossConfig:
     smooth_form: str = "paper"  # paper: eq. 11 (n.n' - 1)^2 | l2 (ours): |n - n'|^2, second order in the angle
     manhattan: float = 0.0  # ours: rendered normals of plain pixels -> the nearest of three room axes (train/manhattan.py)
     manhattan_from: float = 0.1  # ... from this share of the run on (the surfaces must first find their edges)
+    manhattan_form: str = "cos"  # cos: 1 - |n.a| | angle: |n - a| (linear in the angle: flatter, but worse F1 on the room)
+    manhattan_axes: str = "lines"  # lines: fixed, from the photos' straight lines (scene/vanishing.py; falls back to
+    # normals when they do not fix a frame) | normals: from the cameras' up, refined from the rendered normals
     smooth_stage1: float = 0.0  # ours: smoothness already in stage 1 (the paper: stage 2 only, `smooth`)
     smooth_points: int = 4096
     lipschitz: float = 1e-5
@@ -345,6 +348,10 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.mask_kind must be sdf or opacity")
     if cfg.loss.smooth_form not in ("paper", "l2"):
         raise ConfigError("loss.smooth_form must be paper (eq. 11) or l2")
+    if cfg.loss.manhattan_form not in ("angle", "cos"):
+        raise ConfigError("loss.manhattan_form must be angle (|n - a|) or cos (1 - |n . a|)")
+    if cfg.loss.manhattan_axes not in ("lines", "normals"):
+        raise ConfigError("loss.manhattan_axes must be lines (from the photos' straight lines) or normals")
     if cfg.loss.depth_at not in ("mean", "crossing"):
         raise ConfigError("loss.depth_at must be mean (the rendered depth) or crossing (the SDF's zero crossing)")
     if cfg.loss.depth_align not in ("image", "none"):

@@ -5,9 +5,12 @@ and the fit keeps what the initialisation left (the built-in room's ceiling stay
 three families of planes, so where a pixel shows no texture the rendered normal is pulled to the nearest of
 three orthogonal axes; with the edges pinned by colour, the plane through them is the only such surface.
 
-The axes start from the cameras' mean up vector and refine themselves every step (no gradient): the plain
-rays' normals are assigned to the nearest axis, each axis moves toward the principal direction of its normals,
-and the frame is re-orthogonalised, so a capture whose cameras all pitch down still finds its true vertical.
+The axes come from the photos' straight lines (scene/vanishing.py) and stay fixed: an axis a few degrees off
+tilts every wall by as much. Where the photos hold too few lines, the axes start from the cameras' mean up
+vector and refine themselves every step (no gradient): the plain rays' normals are assigned to the nearest
+axis, each axis moves toward the principal direction of its normals, and the frame is re-orthogonalised.
+That drifts with the geometry being learned (2.7 degrees on the built-in room, whose bulging walls pulled
+it; the lines: 0.2), so it is the fallback.
 """
 
 from __future__ import annotations
@@ -45,12 +48,17 @@ def initial_frame(up: np.ndarray) -> torch.Tensor:
 
 
 class ManhattanPrior:
-    def __init__(self, up: np.ndarray, device: torch.device):
-        self.axes = initial_frame(up).to(device)
+    def __init__(self, device: torch.device, up: np.ndarray | None = None, axes: np.ndarray | None = None):
+        """Fixed `axes` (columns), or self-refining ones that start from `up`."""
+        self.refine = axes is None
+        frame = initial_frame(up) if axes is None else torch.tensor(np.asarray(axes), dtype=torch.float32)
+        self.axes = frame.to(device)
 
     @torch.no_grad()
     def update(self, n: torch.Tensor) -> None:
         """Move the axes toward the principal directions of the normals nearest to each."""
+        if not self.refine:
+            return
         cos = n @ self.axes
         k = cos.abs().argmax(-1)
         new = self.axes.clone()
@@ -63,10 +71,36 @@ class ManhattanPrior:
             new[:, j] = v if float(v @ self.axes[:, j]) >= 0 else -v
         self.axes = _orthonormal((1 - EMA) * self.axes + EMA * new)
 
-    def loss(self, normal: torch.Tensor, use: torch.Tensor) -> torch.Tensor | None:
-        """mean(1 - max_k |n . a_k|) over the rays in `use`; None when too few."""
+    def loss(self, normal: torch.Tensor, use: torch.Tensor, form: str = "cos") -> torch.Tensor | None:
+        """Over the rays in `use`, the mean distance of each normal to its nearest axis: |n - a| (angle, ~ the
+        angle in radians) or 1 - |n . a| (cos, ~ half its square: a wall 5 degrees off costs 0.004 and pulls
+        with a gradient that vanishes as it nears the axis); None when too few rays."""
         if int(use.sum()) < MIN_RAYS:
             return None
         n = F.normalize(normal[use], dim=-1)
         self.update(n.detach())
-        return (1.0 - (n @ self.axes).abs().max(-1).values).mean()
+        cos = n @ self.axes
+        k = cos.abs().argmax(-1, keepdim=True)
+        best = cos.gather(-1, k).squeeze(-1)
+        if form == "cos":
+            return (1.0 - best.abs()).mean()
+        target = self.axes.T[k.squeeze(-1)] * torch.sign(best).detach()[:, None]
+        return (n - target).norm(dim=-1).clamp_min(1e-6).mean()
+
+
+def manhattan_prior(cfg, scene, device: torch.device) -> tuple[ManhattanPrior, str]:
+    """The prior with the axes `loss.manhattan_axes` asks for, and the run header's line on them."""
+    from ..scene.vanishing import line_frame
+
+    train = [scene.frames[i] for i in scene.split_indices("train")]
+    up = -np.array([f.camera.c2w[:3, 1] for f in train]).mean(0)  # OpenCV axes: y points down
+    if cfg.loss.manhattan_axes == "lines":
+        lf = line_frame(scene.root, train, up, seed=cfg.train.seed)
+        if lf is not None:
+            return ManhattanPrior(device, axes=lf.axes), (
+                f"axes from {lf.segments:,} line segments of the photos ({'/'.join(map(str, lf.support))} along "
+                f"each), fixed; the vertical is {lf.tilt_deg:.1f} deg from the cameras' mean up")
+        note = "the photos' lines do not fix a frame: axes from the cameras' up, refined from the rendered normals"
+    else:
+        note = "axes from the cameras' up, refined from the rendered normals"
+    return ManhattanPrior(device, up=up), note

@@ -27,7 +27,7 @@ from . import losses as L
 from ..method import schedules as S
 from .backgrounds import resolve_background
 from .health import HealthCheck
-from .manhattan import ManhattanPrior
+from .manhattan import manhattan_prior
 from .multiview import MultiViewTerms, surface_crossing
 from ..checkpoint import check_same_config, load_checkpoint, save_checkpoint, set_rng_state
 from ..method.config import Config
@@ -80,9 +80,9 @@ class Trainer:
                               backdrop=cfg.loss.backdrop > 0 and cfg.render.background == "constant" and not scene.has_masks(),
                               plain=cfg.loss.manhattan > 0 or cfg.loss.bias_textured)
         self.manhattan = None
+        self.manhattan_note = ""
         if cfg.loss.manhattan > 0:
-            up = -np.array([scene.normalization.c2w_normalized(f.camera.c2w)[:3, 1] for f in scene.frames]).mean(0)
-            self.manhattan = ManhattanPrior(up, device)
+            self.manhattan, self.manhattan_note = manhattan_prior(cfg, scene, device)
         self.multiview = None
         if cfg.loss.points > 0 or cfg.loss.ncc > 0 or cfg.loss.warp > 0:
             self.multiview = MultiViewTerms(cfg, scene, self.data, device)
@@ -205,7 +205,7 @@ class Trainer:
         if self.multiview is not None:
             parts.update(self.multiview.parts(self.fields, batch, out, step))
         if self.manhattan is not None and step >= lc.manhattan_from * cfg.train.iters:
-            v = self.manhattan.loss(out.normal, batch["plain"] & (out.acc.detach() > 0.5))
+            v = self.manhattan.loss(out.normal, batch["plain"] & (out.acc.detach() > 0.5), lc.manhattan_form)
             if v is not None:
                 parts["manhattan"] = (lc.manhattan, v)
         if lc.backdrop > 0 and "backdrop" in batch and bool(batch["backdrop"].any()):
@@ -581,6 +581,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             terms = [n for n, w in (("sparse-point SDF", cfg.loss.points), ("NCC at the zero crossing", cfg.loss.ncc),
                                     ("patch warping", cfg.loss.warp)) if w > 0]
             info["multiview"] = ", ".join(terms) + (f"; {trainer.multiview.points_note}" if trainer.multiview.points_note else "")
+        if trainer.manhattan_note:
+            info["manhattan"] = trainer.manhattan_note
         if trainer.data.mask is not None:
             info["masks"] = ("colour loss inside the masks only (the masked-out pixels are not one colour)"
                              if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")
