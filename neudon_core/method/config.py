@@ -115,6 +115,9 @@ class LossConfig:
     normal: float = 0.0  # normal prior weight (fit --priors normal; MonoSDF 0.05): the depth maps' local planes
     points: float = 0.0  # Geo-NeuS: mean |f| at the scene's sparse SfM points (train.multiview)
     points_batch: int = 1024
+    points_from: str = "scene"  # scene: its SfM points (or SIFT triangulated from the poses) | lines (ours,
+    # experimental): points on the photos' 3D lines along the Manhattan axes (scene/line_points.py: wall junctions of
+    # a plain room; on a textured capture most are ghosts, see examples/benchmarks.md)
     ncc: float = 0.0  # Geo-NeuS: 1 - NCC of plane-warped patches at the zero crossing, best source views
     warp: float = 0.0  # NeuralWarp: the same on the heaviest samples of each ray, weighted, occlusion-masked
     warp_samples: int = 4
@@ -348,6 +351,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.mask_kind must be sdf or opacity")
     if cfg.loss.smooth_form not in ("paper", "l2"):
         raise ConfigError("loss.smooth_form must be paper (eq. 11) or l2")
+    if cfg.loss.points_from not in ("scene", "lines"):
+        raise ConfigError("loss.points_from must be scene (its sparse points) or lines (points on the photos' 3D lines)")
     if cfg.loss.manhattan_form not in ("angle", "cos"):
         raise ConfigError("loss.manhattan_form must be angle (|n - a|) or cos (1 - |n . a|)")
     if cfg.loss.manhattan_axes not in ("lines", "normals"):

@@ -1,9 +1,8 @@
 """The Manhattan frame of a capture from the straight lines in its photos (vanishing directions).
 
 Why: the Manhattan prior (train/manhattan.py) pulls plain surfaces' normals to three room axes, and an axis
-a few degrees off tilts every wall by as much: on the built-in room the axes that refined themselves from
-the rendered normals drifted 2.7 degrees (the bulging walls' normals pulled them), so the walls came out as
-planes leaning 0.02-0.05 off. The photos' edges (wall junctions, door and table edges, floor boards) fix
+a few degrees off tilts every wall by as much; axes refined from the rendered normals drift with the
+geometry being learned (examples/design-notes.md). The photos' edges (wall junctions, door and table edges, floor boards) fix
 the axes independently of the geometry being learned: a segment seen by a camera spans a plane through the
 camera centre, and the 3D line lies in it, so a vertical line's plane contains the vertical and a
 horizontal line's direction is the horizontal in its plane.
@@ -78,6 +77,14 @@ def segment_planes(path: Path, frame: Frame) -> Segments:
     return Segments(m, length, d1, d2, c2w[:3, 3].copy())
 
 
+def plane_basis(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors that span the plane normal to the unit vector v (right-handed with it)."""
+    h = np.array([1.0, 0.0, 0.0]) if abs(v[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(h, v)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(v, e1)
+
+
 def _vertical(m: np.ndarray, w: np.ndarray, up: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
     """RANSAC over pairs of candidate segments (their planes meet in a vanishing direction), then the
     least-squares direction in the inliers' planes."""
@@ -115,10 +122,7 @@ def _horizontal(m: np.ndarray, w: np.ndarray, v: np.ndarray) -> tuple[float, np.
     ok = (np.abs(m @ v) > INLIER * 3) & (s > 0.25)  # planes nearly horizontal leave the direction open
     if ok.sum() < MIN_SUPPORT:
         return None
-    a = np.array([1.0, 0.0, 0.0]) if abs(v[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(a, v)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(v, e1)
+    e1, e2 = plane_basis(v)
     theta = np.arctan2(h[ok] @ e2, h[ok] @ e1)
     phi = np.mod(4.0 * theta, 2 * np.pi)  # period 90 degrees -> a full circle
     ww = w[ok] * s[ok] ** 2

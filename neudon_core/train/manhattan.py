@@ -9,8 +9,7 @@ The axes come from the photos' straight lines (scene/vanishing.py) and stay fixe
 tilts every wall by as much. Where the photos hold too few lines, the axes start from the cameras' mean up
 vector and refine themselves every step (no gradient): the plain rays' normals are assigned to the nearest
 axis, each axis moves toward the principal direction of its normals, and the frame is re-orthogonalised.
-That drifts with the geometry being learned (2.7 degrees on the built-in room, whose bulging walls pulled
-it; the lines: 0.2), so it is the fallback.
+That drifts with the geometry being learned (examples/design-notes.md), so it is the fallback.
 """
 
 from __future__ import annotations

@@ -190,7 +190,7 @@ class MultiViewTerms:
         self.points = None
         self.points_note = ""
         if lc.points > 0:
-            self.points, self.points_note = _normalised_points(scene, device)
+            self.points, self.points_note = _normalised_points(scene, device, lc.points_from)
         self.images = None
         if lc.ncc > 0 or lc.warp > 0:
             self.images = GreyImages(data.rgb, data.offsets, data.wh)
@@ -239,12 +239,18 @@ class MultiViewTerms:
         return parts
 
 
-def _normalised_points(scene, device) -> tuple[torch.Tensor, str]:
+def _normalised_points(scene, device, source: str = "scene") -> tuple[torch.Tensor, str]:
     """The scene's sparse points (kept by prepare) or, if it has none, points triangulated now from its
-    training images and poses; normalised, inside the region of interest."""
-    pts = scene.load_points()
-    note = f"{0 if pts is None else len(pts):,} sparse points from the scene"
-    if pts is None or len(pts) == 0:
+    training images and poses; or (`lines`) points on the photos' 3D lines; normalised, inside the region
+    of interest."""
+    if source == "lines":
+        from ..scene.line_points import scene_line_points
+
+        pts, note = scene_line_points(scene, [scene.frames[i] for i in scene.split_indices("train")])
+    else:
+        pts = scene.load_points()
+        note = f"{0 if pts is None else len(pts):,} sparse points from the scene"
+    if source != "lines" and (pts is None or len(pts) == 0):
         from ..scene.triangulate import triangulate_posed
 
         pts = triangulate_posed(scene.root, [scene.frames[i] for i in scene.split_indices("train")])
