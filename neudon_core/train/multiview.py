@@ -239,22 +239,25 @@ class MultiViewTerms:
         return parts
 
 
-def _normalised_points(scene, device, source: str = "scene") -> tuple[torch.Tensor, str]:
-    """The scene's sparse points (kept by prepare) or, if it has none, points triangulated now from its
-    training images and poses; or (`lines`) points on the photos' 3D lines; normalised, inside the region
-    of interest."""
+def _world_points(scene, train, source: str) -> tuple[np.ndarray, str]:
+    """Surface points in world units and where they came from: (`lines`) the photos' 3D lines, or the
+    scene's sparse points (kept by prepare) or, if it has none, points triangulated now from the poses."""
     if source == "lines":
         from ..scene.line_points import scene_line_points
 
-        pts, note = scene_line_points(scene, [scene.frames[i] for i in scene.split_indices("train")])
-    else:
-        pts = scene.load_points()
-        note = f"{0 if pts is None else len(pts):,} sparse points from the scene"
-    if source != "lines" and (pts is None or len(pts) == 0):
-        from ..scene.triangulate import triangulate_posed
+        return scene_line_points(scene, train)
+    pts = scene.load_points()
+    if pts is not None and len(pts):
+        return pts, f"{len(pts):,} sparse points from the scene"
+    from ..scene.triangulate import triangulate_posed
 
-        pts = triangulate_posed(scene.root, [scene.frames[i] for i in scene.split_indices("train")])
-        note = f"{len(pts):,} sparse points triangulated from the training views now (the scene keeps none)"
+    pts = triangulate_posed(scene.root, train)
+    return pts, f"{len(pts):,} sparse points triangulated from the training views now (the scene keeps none)"
+
+
+def _normalised_points(scene, device, source: str = "scene") -> tuple[torch.Tensor, str]:
+    """`_world_points`, normalised, inside the region of interest."""
+    pts, note = _world_points(scene, [scene.frames[i] for i in scene.split_indices("train")], source)
     p = scene.normalization.to_normalized(np.asarray(pts, dtype=np.float64))
     inside = np.all(np.abs(p) <= 1.0, axis=1) if scene.kind == "indoor" else np.linalg.norm(p, axis=1) <= 1.0
     p = p[inside]
