@@ -107,6 +107,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 console.print(f"multi-view terms: {info['multiview']}", highlight=False)
             if info.get("manhattan"):
                 console.print(f"Manhattan prior: {info['manhattan']}", highlight=False)
+            if info.get("init"):
+                console.print(f"starting shape: {info['init']}", highlight=False)
+            if info.get("hint"):
+                console.print(f"[yellow]hint[/]: {info['hint']}", highlight=False)
             console.print(info.get("monitor", f"watch it: tensorboard --logdir {run_dir}"), highlight=False)
             if info.get("priors"):
                 console.print(f"[bold yellow]uses {' and '.join(info['priors'])} priors[/] (not an RGB-only result)",

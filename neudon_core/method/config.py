@@ -33,6 +33,7 @@ class ModelConfig:
     z_dim: int = 256
     sphere_radius: float = 0.5  # geometric init of objects (and the smallest inside-out radius indoors)
     indoor_radius: float = 0.0  # inside-out init sphere of indoor scenes; 0: enclose every camera (see FieldSet)
+    indoor_init: str = "sphere"  # sphere | box: the box the photos' 3D lines outline (train/room_init.py; ours)
     uncertainty: bool = True  # phi_u + Monte Carlo propagation (off in `baseline`)
     unc_hidden: int = 256
     unc_layers: int = 2
@@ -74,6 +75,8 @@ class RenderConfig:
     fprime_min: float = 0.1  # |f'| clamp from below in TUVR
     n_bg: int = 32  # background samples (outdoor), linear in disparity
     background: str = "auto"  # auto | none | constant | nerf++; auto: by what the scene has (train.backgrounds)
+    indoor_far: str = "black"  # black | last: indoors without a background, the colour of what a ray has left at
+    # the region's face (last: its last sample's colour, a closed room; ours, preset `manhattan`)
     bg_init: tuple = ()  # `constant`: the starting RGB; empty: the images' median border colour
     white_bg: bool = False  # masked object scenes: the colour behind the object (else estimated from images)
 
@@ -355,6 +358,10 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.points_from must be scene (its sparse points) or lines (points on the photos' 3D lines)")
     if cfg.loss.manhattan_form not in ("angle", "cos"):
         raise ConfigError("loss.manhattan_form must be angle (|n - a|) or cos (1 - |n . a|)")
+    if cfg.render.indoor_far not in ("black", "last"):
+        raise ConfigError("render.indoor_far must be black or last (the last sample's colour: a closed room)")
+    if cfg.model.indoor_init not in ("sphere", "box"):
+        raise ConfigError("model.indoor_init must be sphere or box (the box the photos' 3D lines outline)")
     if cfg.loss.manhattan_axes not in ("lines", "normals"):
         raise ConfigError("loss.manhattan_axes must be lines (from the photos' straight lines) or normals")
     if cfg.loss.depth_at not in ("mean", "crossing"):

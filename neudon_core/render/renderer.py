@@ -194,6 +194,10 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
         bg = (wb[..., None] * cb.reshape(R, nb, 3)).sum(1)
     elif bg_color is not None:
         bg = bg_color.expand(R, 3)
+    elif cfg.render.indoor_far == "last" and fields.scene_kind == "indoor":
+        # a closed room: what a ray has left at the region's face is the wall it is in, not black; with black
+        # a wall just inside the face renders darker than its photos and walks toward the cameras for opacity
+        bg = rgbR[:, -1]
     if bg is not None:
         color = color + t_last[:, None] * bg
 

@@ -154,15 +154,15 @@ def line_points(segs: list[Segments], axes: np.ndarray, to_norm, box: float = 1.
     return p[np.all(np.abs(p) <= box, axis=1)], lines
 
 
-def scene_line_points(scene, frames) -> tuple[np.ndarray, str]:
-    """World-unit points on the photos' 3D lines of a scene, and a line saying where they came from."""
+def scene_lines(scene, frames):
+    """(Manhattan frame or None, normalised points on the photos' 3D lines, the lines) of a scene."""
     from .vanishing import line_frame, view_segments
 
     segs = view_segments(scene.root, frames, max_views=len(frames))
     up = -np.array([f.camera.c2w[:3, 1] for f in frames]).mean(0)
     lf = line_frame(scene.root, frames, up, segs=segs)
     if lf is None:
-        return np.zeros((0, 3)), "the photos' lines do not fix a Manhattan frame: no line points"
+        return None, np.zeros((0, 3)), []
     cams = [f.camera for f in frames]
     nz = scene.normalization
 
@@ -177,4 +177,12 @@ def scene_line_points(scene, frames) -> tuple[np.ndarray, str]:
         return n
 
     p, lines = line_points(segs, lf.axes, nz.to_normalized, looks=looks)
-    return nz.to_world(p), f"{len(p):,} points on {len(lines)} 3D lines of the photos (along the Manhattan axes)"
+    return lf, p, lines
+
+
+def scene_line_points(scene, frames) -> tuple[np.ndarray, str]:
+    """World-unit points on the photos' 3D lines of a scene, and a line saying where they came from."""
+    lf, p, lines = scene_lines(scene, frames)
+    if lf is None:
+        return np.zeros((0, 3)), "the photos' lines do not fix a Manhattan frame: no line points"
+    return scene.normalization.to_world(p), f"{len(p):,} points on {len(lines)} 3D lines of the photos (along the Manhattan axes)"

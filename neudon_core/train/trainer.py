@@ -81,6 +81,7 @@ class Trainer:
                               plain=cfg.loss.manhattan > 0 or cfg.loss.bias_textured)
         self.manhattan = None
         self.manhattan_note = ""
+        self.init_note = ""
         if cfg.loss.manhattan > 0:
             self.manhattan, self.manhattan_note = manhattan_prior(cfg, scene, device)
         self.multiview = None
@@ -106,6 +107,21 @@ class Trainer:
         self.last_eval: dict[str, float] = {}
         rr = cfg.loss.rgb_region
         self.rgb_in_mask = self.data.mask is not None and (rr == "mask" or (rr == "auto" and not self.data.plain_outside))
+
+    def initialise_shape(self) -> None:
+        """A new run's starting shape where the config asks for more than the geometric init (rooms: the box the
+        photos' lines outline, train/room_init.py); a resumed run takes its checkpoint's instead."""
+        if self.scene.kind != "indoor" or self.cfg.model.indoor_init != "box":
+            return
+        from ..fields.fieldset import init_radius
+        from .room_init import fit_to_box, room_init
+
+        centers = self.scene.normalization.to_normalized(self.scene.camera_centers())
+        box, note = room_init(self.scene, init_radius(self.cfg.model, torch.as_tensor(centers)))
+        if box is not None:
+            err = fit_to_box(self.fields.geometry, box, self.device, seed=self.cfg.train.seed)
+            note += f"; fitted within {err:.4f}"
+        self.init_note = note
 
     # ---- stage and schedules ---------------------------------------------------------------------
     def apply_stage(self, stage: int) -> None:
@@ -539,6 +555,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             cfg = extended_config(cfg, int(ck["step"]), int(extend_to))
     trainer = Trainer(scene, cfg, dev)
     trainer.background_reason = bg_reason or "as in the run's config"
+    if ck is None:
+        trainer.initialise_shape()
     if ck is not None:
         try:
             trainer.fields.load_state_dict(ck["fields"])
@@ -583,6 +601,11 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             info["multiview"] = ", ".join(terms) + (f"; {trainer.multiview.points_note}" if trainer.multiview.points_note else "")
         if trainer.manhattan_note:
             info["manhattan"] = trainer.manhattan_note
+        if trainer.init_note:
+            info["init"] = trainer.init_note
+        if scene.kind == "indoor" and cfg.loss.manhattan <= 0 and not trainer.priors:
+            info["hint"] = ("a room without depth priors: `--preset manhattan` (ours) holds its plain walls and "
+                            "ceiling (examples/benchmarks.md, issue 17)")
         if trainer.data.mask is not None:
             info["masks"] = ("colour loss inside the masks only (the masked-out pixels are not one colour)"
                              if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")
