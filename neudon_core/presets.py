@@ -116,3 +116,9 @@ register_preset(Variant("geo-neus", "Geo-NeuS: NeuS + SDF at the sparse points +
 }, base="neus"))
 register_preset(Variant("neuralwarp", "NeuralWarp: VolSDF + patch warping with occlusion masks",
                         {"loss.warp": 0.1}, base="volsdf"))  # ours; NeuralWarp fine-tunes a trained VolSDF
+register_preset(Variant("manhattan", "ours, for rooms: baseline + a Manhattan world from the photos' lines (the "
+                        "box they outline as the starting shape, plain pixels' normals on its axes)", {
+    "loss.manhattan": 0.05, "model.indoor_init": "box",
+    "schedule.weight_decay": 0.0,  # decay pulls f toward 0: plain walls and ceilings walk toward the cameras
+    "render.indoor_far": "last",  # black at the region's face pulls the walls near it toward the cameras
+}, base="baseline"))

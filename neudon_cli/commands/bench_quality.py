@@ -25,7 +25,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     def bench_quality_cmd(
         out: Path = typer.Option(Path("bench-quality"), "-o", "--output", "--out", help="working folder (scenes, runs, cached results)"),
         scenes: str = typer.Option("object,room,icl", "--scenes", help="object, room (built-in), icl (icl_livingroom1 from --data)"),
-        seeds: int = typer.Option(1, "--seeds", help="training seeds of baseline and neudonatello (mean and spread)"),
+        seeds: int = typer.Option(1, "--seeds", help="training seeds of baseline, neudonatello and manhattan (mean and spread)"),
         realism: str = typer.Option("realistic", "--realism", help="built-in scenes: realistic (noise, exposure, "
                                     "white balance, highlights) | clean"),
         data: Path = typer.Option(Path("../shared/data"), "--data", help="folder holding icl_livingroom1/"),

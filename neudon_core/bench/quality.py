@@ -26,10 +26,11 @@ CONDITIONINGS = ("position", "position+direction")  # the scale ablation (neudon
 SEED_BASELINES = ("volsdf", "neus", "neuralangelo")
 TEXTURELESS = ("geo-neus", "neuralwarp")  # RGB-only systems that target textureless surfaces (issue 17)
 PRIOR_PRESETS = ("monosdf", "monosdf-zero")  # read the scenes' depth maps: shown as "uses depth priors"
-DEFAULT_PRESETS = LADDER + CONDITIONINGS + SEED_BASELINES + TEXTURELESS + PRIOR_PRESETS
+INDOOR = ("manhattan",)  # ours: RGB-only, for rooms
+DEFAULT_PRESETS = LADDER + CONDITIONINGS + SEED_BASELINES + TEXTURELESS + INDOOR + PRIOR_PRESETS
 DEFAULT_NMC = (3, 5, 10, 20)
 SCENE_KINDS = ("object", "room", "icl")  # icl: ../shared/data/icl_livingroom1, scored against its point reference
-SEEDED = ("baseline", "neudonatello")  # the presets `--seeds K` repeats
+SEEDED = ("baseline", "neudonatello", "manhattan")  # the presets `--seeds K` repeats
 MD_SECTION = "bench-quality"
 
 
