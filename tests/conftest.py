@@ -18,6 +18,16 @@ def tiny_scene(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def room48_dir(tmp_path_factory) -> Path:
+    """The built-in room, 48 views at 192x144 (its lines and box tests), made once per test session."""
+    from neudon_core.synthetic.scenes import generate_scene
+
+    out = tmp_path_factory.mktemp("room48") / "s"
+    generate_scene(out, "room", n_views=48, width=192, height=144, spp=1, progress=False)
+    return out
+
+
 @pytest.fixture(autouse=True)
 def _few_threads(monkeypatch):
     """Keep the suite deterministic across machines."""

@@ -44,13 +44,10 @@ def test_half_lines_that_do_not_meet_make_no_line():
 
 
 @pytest.fixture(scope="module")
-def room(tmp_path_factory):
+def room(room48_dir):
     from neudon_core.scene.model import Scene
-    from neudon_core.synthetic.scenes import generate_scene
 
-    root = tmp_path_factory.mktemp("lroom") / "s"
-    generate_scene(root, "room", n_views=48, width=192, height=144, spp=1, progress=False)
-    return Scene.load(root)
+    return Scene.load(room48_dir)
 
 
 def test_the_room_junctions_are_on_its_surface(room):

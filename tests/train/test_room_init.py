@@ -95,13 +95,10 @@ def test_the_geometry_network_is_fitted_to_the_box():
 
 
 @pytest.fixture(scope="module")
-def room(tmp_path_factory):
+def room(room48_dir):
     from neudon_core.scene.model import Scene
-    from neudon_core.synthetic.scenes import generate_scene
 
-    root = tmp_path_factory.mktemp("boxroom") / "s"
-    generate_scene(root, "room", n_views=48, width=192, height=144, spp=1, progress=False)
-    return Scene.load(root)
+    return Scene.load(room48_dir)
 
 
 def test_the_built_in_room_starts_as_its_own_box(room):
