@@ -515,6 +515,18 @@ def extended_config(saved: Config, step: int, iters: int) -> Config:
     return cfg
 
 
+def run_hint(kind: str, cfg: Config, priors: bool) -> str | None:
+    """A preset that does not fit the scene (rooms without the indoor preset; the room preset elsewhere)."""
+    if kind == "indoor" and cfg.loss.manhattan <= 0 and not priors:
+        return ("a room without depth priors: `--preset manhattan` (ours) holds its plain walls and ceiling "
+                "(examples/benchmarks.md, issue 17)")
+    if kind != "indoor" and (cfg.loss.manhattan > 0 or cfg.model.indoor_init != "sphere"
+                             or cfg.render.indoor_far != "black"):
+        return (f"the Manhattan prior and the room's box start and far colour are for rooms (this scene is {kind}): "
+                "plain surfaces' normals are pulled to three axes, the box and far colour do nothing here")
+    return None
+
+
 def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None, resume: bool = False,
         stop_at: int | None = None, device: str | None = None, show_progress: bool = True,
         on_start=None, extend_to: int | None = None, tensorboard: bool = True) -> FitResult:
@@ -603,9 +615,9 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             info["manhattan"] = trainer.manhattan_note
         if trainer.init_note:
             info["init"] = trainer.init_note
-        if scene.kind == "indoor" and cfg.loss.manhattan <= 0 and not trainer.priors:
-            info["hint"] = ("a room without depth priors: `--preset manhattan` (ours) holds its plain walls and "
-                            "ceiling (examples/benchmarks.md, issue 17)")
+        hint = run_hint(scene.kind, cfg, bool(trainer.priors))
+        if hint:
+            info["hint"] = hint
         if trainer.data.mask is not None:
             info["masks"] = ("colour loss inside the masks only (the masked-out pixels are not one colour)"
                              if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")

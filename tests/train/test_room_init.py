@@ -169,3 +169,15 @@ def test_a_closed_room_renders_its_walls_colour_whatever_opacity_is_left_at_the_
     assert float(acc.min()) < 0.95  # the scale leaves opacity at the face
     assert torch.allclose(rgb, acc[:, None] * wall, atol=1e-4)
     assert torch.allclose(out["last"][0], wall.expand(64, 3), atol=1e-4)
+
+
+def test_the_run_header_names_a_preset_that_does_not_fit_the_scene():
+    from neudon_core.method.config import resolve_config
+    from neudon_core.train.trainer import run_hint
+
+    man, base = resolve_config("manhattan", "cpu", 10), resolve_config("baseline", "cpu", 10)
+    assert "--preset manhattan" in run_hint("indoor", base, priors=False)
+    assert run_hint("indoor", base, priors=True) is None  # depth priors hold plain walls already
+    assert run_hint("indoor", man, priors=False) is None
+    assert "for rooms (this scene is object)" in run_hint("object", man, priors=False)
+    assert run_hint("object", base, priors=False) is None
