@@ -97,8 +97,9 @@ def fit_to_box(geometry, box: RoomBox, device: torch.device, steps: int | None =
     opt = LazyAdamW(params, lr=FIT_LR, weight_decay=0.0)
     a = torch.as_tensor(box.axes, dtype=torch.float32)
     lo, hi = torch.as_tensor(box.lo, dtype=torch.float32), torch.as_tensor(box.hi, dtype=torch.float32)
+    n_steps = FIT_STEPS if steps is None else steps
     err = float("nan")
-    for _ in range(FIT_STEPS if steps is None else steps):
+    for k in range(n_steps):
         n = FIT_BATCH // 2
         x_any = torch.rand(n, 3, generator=g) * 2.4 - 1.2
         q = lo + torch.rand(n, 3, generator=g) * (hi - lo)  # a point of the box, snapped to a random face
@@ -113,7 +114,8 @@ def fit_to_box(geometry, box: RoomBox, device: torch.device, steps: int | None =
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        err = float((f[n:] - target[n:]).detach().abs().mean())
+        if k == n_steps - 1:  # read back once: a per-step float() would wait on the device every step
+            err = float((f[n:] - target[n:]).detach().abs().mean())
     return err
 
 
