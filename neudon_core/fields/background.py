@@ -20,18 +20,25 @@ def inverted_sphere(x: torch.Tensor) -> torch.Tensor:
 
 
 class BackgroundField(nn.Module):
-    def __init__(self, grid: HashGridConfig, hidden: int = 64, dir_freq: int = 4, grid_impl: str = "auto"):
+    def __init__(self, grid: HashGridConfig, hidden: int = 64, dir_freq: int = 4, grid_impl: str = "auto",
+                 view_dependent: bool = True):
+        """view_dependent False: the colour reads the position only. Why: a desk or a room behind an object is
+        mostly diffuse, and with a few photos a direction input lets each photo's surroundings be painted
+        for that photo alone (training PSNR up, held-out down)."""
         super().__init__()
         self.grid = make_grid(grid, grid_impl)
         self.dir_freq = dir_freq
+        self.view_dependent = view_dependent
         self.density = nn.Sequential(nn.Linear(self.grid.out_dim, hidden), nn.ReLU(), nn.Linear(hidden, 1 + 15))
-        self.rgb = nn.Sequential(nn.Linear(15 + dir_enc_dim(dir_freq), hidden), nn.ReLU(), nn.Linear(hidden, 3))
+        n_dir = dir_enc_dim(dir_freq) if view_dependent else 0
+        self.rgb = nn.Sequential(nn.Linear(15 + n_dir, hidden), nn.ReLU(), nn.Linear(hidden, 3))
 
     def forward(self, x: torch.Tensor, view_dir: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World points outside the unit sphere -> (density (N,), rgb (N, 3))."""
         h = self.density(self.grid(inverted_sphere(x)))
         sigma = nn.functional.softplus(h[:, 0] - 1.0)
-        rgb = torch.sigmoid(self.rgb(torch.cat([h[:, 1:], frequency_encoding(view_dir, self.dir_freq)], -1)))
+        feats = [h[:, 1:], frequency_encoding(view_dir, self.dir_freq)] if self.view_dependent else [h[:, 1:]]
+        rgb = torch.sigmoid(self.rgb(torch.cat(feats, -1)))
         return sigma, rgb
 
 

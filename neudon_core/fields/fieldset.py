@@ -61,7 +61,7 @@ class FieldSet(nn.Module):
         self.background: nn.Module | None = None
         if bg == "nerf++":
             self.background = BackgroundField(HashGridConfig(n_levels=m.bg_levels, n_features=2, log2_table=m.bg_log2_table, base_res=16, finest_res=m.bg_finest, init_scale=1e-4, bound=2.0),
-                                              m.bg_hidden, grid_impl=g.impl)
+                                              m.bg_hidden, grid_impl=g.impl, view_dependent=m.bg_view_dependent)
         elif bg == "constant":
             self.background = ConstantBackground(tuple(cfg.render.bg_init) or (0.5, 0.5, 0.5))
         self.proposals = nn.ModuleList(

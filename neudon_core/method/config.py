@@ -51,6 +51,7 @@ class ModelConfig:
     bg_log2_table: int = 17
     bg_finest: int = 512
     bg_hidden: int = 64
+    bg_view_dependent: bool = True  # False: the NeRF++ background's colour ignores the view direction
 
 
 @dataclass
@@ -130,6 +131,7 @@ class LossConfig:
     mv_rays: int = 128  # rays of each batch that carry the photo-consistency terms
     mv_start: float = 0.2  # fraction of the run before they start (warping through a blob says nothing)
     mask: float = 0.1  # silhouette loss weight where masks are present
+    bg_distortion: float = 0.0  # Mip-NeRF 360's distortion loss on the NeRF++ background's weights (0.01 there)
     backdrop: float = 0.1  # ours: objects without masks on a plain backdrop: opacity -> 0 where the backdrop shows
     rgb_region: str = "auto"  # all | mask (colour losses inside the masks only, NeuS) | auto: mask unless the
     # masked-out pixels show one colour (then that colour is a target too, as on the demo's white backdrop)

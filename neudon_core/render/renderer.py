@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from .density import alpha_for, alpha_from_density
-from .sampling import interlevel_loss, sample_pdf, uniform_edges
+from .sampling import distortion_loss, interlevel_loss, sample_pdf, uniform_edges
 from ..fields.fieldset import bound_variance
 from .volume import draw_colors_variance, mc_sdf_draws, weights_from_alpha
 from ..fields.geometry import TETRA_STENCIL, stencil_grad
@@ -68,6 +68,7 @@ class RenderOutput:
     colour_sensitivity: torch.Tensor | None = None  # (R,) preset `ambiguity`
     ray_log_var: torch.Tensor | None = None  # (R,) preset `ambiguity`
     interlevel: torch.Tensor | None = None  # proposal supervision loss (training)
+    bg_distortion: torch.Tensor | None = None  # the NeRF++ background's distortion loss (loss.bg_distortion)
     t_median: torch.Tensor | None = None  # (R,) with loss.bias_t = median
 
 def _point_grads(geo, x: torch.Tensor, st: RenderState, want_taps: bool = False):
@@ -176,6 +177,7 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
 
     # ---- background -----------------------------------------------------------------------------
     bg = None
+    bg_distortion = None
     if fields.background is not None and hasattr(fields.background, "color"):
         bg = fields.background.color().expand(R, 3)
     elif fields.background is not None:
@@ -192,6 +194,8 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
         sb, cb = fields.background(xb, d[:, None].expand(R, nb, 3).reshape(-1, 3))
         wb, _ = weights_from_alpha(alpha_from_density(sb.reshape(R, nb), tb[:, 1:] - tb[:, :-1]))
         bg = (wb[..., None] * cb.reshape(R, nb, 3)).sum(1)
+        if st.training and cfg.loss.bg_distortion > 0:  # over 1 - disparity in [0, 1): near and far count alike
+            bg_distortion = distortion_loss(1.0 - disp, wb)
     elif bg_color is not None:
         bg = bg_color.expand(R, 3)
     elif cfg.render.indoor_far == "last" and fields.scene_kind == "indoor":
@@ -205,7 +209,7 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
     out = RenderOutput(rgb=color, acc=acc, weights=w, depth=(w * mids).sum(1) / acc.clamp_min(1e-6),
                        normal=(w[..., None] * normal.reshape(R, S, 3)).sum(1), f=f, grad=grad, x=x, var=var,
                        scale=s, laplacian=lap, mids=mids, edges=edges, scale_map=(w * sR).sum(1),
-                       t_star=mids.gather(1, w.argmax(1)[:, None])[:, 0])
+                       t_star=mids.gather(1, w.argmax(1)[:, None])[:, 0], bg_distortion=bg_distortion)
     if not st.s_learned:
         out.s_free = (s_u.detach() < st.s_bound).float().mean()
     if var is not None:

@@ -52,3 +52,12 @@ def interlevel_loss(edges_f: torch.Tensor, w_f: torch.Tensor, edges_p: torch.Ten
     w_f = w_f.detach()
     bound = outer_weights(edges_f.detach(), edges_p, w_p)
     return (torch.clamp(w_f - bound, min=0) ** 2 / (w_f + eps)).sum(-1).mean()
+
+
+def distortion_loss(edges: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Mip-NeRF 360's distortion loss (eq. 15) of weights `w` (R, M) over bins `edges` (R, M+1): small when each
+    ray's weight sits in one short interval. Mean over rays."""
+    mids = 0.5 * (edges[:, 1:] + edges[:, :-1])
+    pair = (w[:, :, None] * w[:, None, :] * (mids[:, :, None] - mids[:, None, :]).abs()).sum((1, 2))
+    own = (w**2 * (edges[:, 1:] - edges[:, :-1])).sum(1) / 3.0
+    return (pair + own).mean()

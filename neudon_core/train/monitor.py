@@ -19,7 +19,7 @@ _GROUPS = {"loss": "loss/total", "psnr": "train/psnr", "lr_fg": "lr/fields", "lr
            "var_mean": "variance/mean", "var_raw_mean": "variance/asked", "var_cap": "variance/bound",
            "s_it": "speed/s_per_it", "stage": "train/stage", "mc_share": "speed/mc_colour_share"}
 _LOSS_TERMS = ("rgb", "eikonal", "nll", "bias", "interlevel", "mask", "curvature", "smooth", "depth", "normal",
-               "points", "ncc", "warp", "ambiguity", "backdrop", "manhattan")
+               "points", "ncc", "warp", "ambiguity", "backdrop", "manhattan", "bg_distortion")
 
 
 def tag_of(key: str) -> str:

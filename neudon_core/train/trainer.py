@@ -199,6 +199,8 @@ class Trainer:
             parts["lipschitz"] = (st.lipschitz, self.fields.color.lipschitz_loss())
         if out.interlevel is not None:
             parts["interlevel"] = (cfg.proposal.interlevel_weight, out.interlevel)
+        if out.bg_distortion is not None:
+            parts["bg_distortion"] = (lc.bg_distortion, out.bg_distortion)
         if lc.curvature > 0 and out.laplacian is not None:
             parts["curvature"] = (S.curvature_weight(cfg, step), L.curvature(out.laplacian))
         if lc.depth > 0 and "depth" in batch:

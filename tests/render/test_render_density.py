@@ -8,7 +8,7 @@ import torch
 
 from neudon_core.render.density import alpha_from_density, neus_alpha, tuvr_density, volsdf_density
 from neudon_core.render.rays import near_far_box, near_far_sphere
-from neudon_core.render.sampling import interlevel_loss, sample_pdf, uniform_edges
+from neudon_core.render.sampling import distortion_loss, interlevel_loss, sample_pdf, uniform_edges
 from neudon_core.render.volume import mc_color_variance, mc_sdf_draws, weights_from_alpha
 
 
@@ -116,3 +116,19 @@ def test_median_depth_is_not_quantised_to_the_samples():
     w[0, 4] = 1.0  # all weight in [0.4, 0.5]: half of it at 0.45
     w[1, 4], w[1, 5] = 0.3, 0.3  # opacity 0.6: half of it (0.3) reached at the end of [0.4, 0.5]
     torch.testing.assert_close(median_depth(w, edges), torch.tensor([0.45, 0.5]))
+
+
+def test_distortion_loss_prefers_one_short_interval():
+    """Mip-NeRF 360 eq. 15: all weight in one bin costs w^2 * width / 3; the same weight split between two far
+    bins costs the pairwise distance on top, and the closed form matches a brute-force sum."""
+    edges = torch.linspace(0.0, 1.0, 9)[None]
+    one = torch.zeros(1, 8)
+    one[0, 3] = 1.0
+    two = torch.zeros(1, 8)
+    two[0, 0] = two[0, 7] = 0.5
+    assert math.isclose(float(distortion_loss(edges, one)), 0.125 / 3, rel_tol=1e-5)
+    mids = 0.5 * (edges[0, 1:] + edges[0, :-1])
+    brute = sum(float(two[0, i] * two[0, j] * abs(mids[i] - mids[j])) for i in range(8) for j in range(8))
+    brute += float((two[0] ** 2).sum()) * 0.125 / 3
+    assert math.isclose(float(distortion_loss(edges, two)), brute, rel_tol=1e-5)
+    assert float(distortion_loss(edges, two)) > 5 * float(distortion_loss(edges, one))

@@ -229,6 +229,22 @@ def test_fieldset_builds_each_background(masked):
         assert (f.background is None) if typ is type(None) else type(f.background).__name__ == typ
 
 
+def test_background_colour_without_view_direction():
+    """`model.bg_view_dependent=false`: the same point seen from two directions has one colour (a diffuse
+    surrounding); the default keeps NeRF++'s direction input."""
+    torch.manual_seed(0)
+    x = torch.tensor([[1.5, 0.2, -0.3]]).expand(2, 3)
+    d = torch.nn.functional.normalize(torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.3, 1.0]]), dim=-1)
+    for flag, same in (("false", True), ("true", False)):
+        cfg = resolve_config("baseline", "cpu", 5, TINY + ["render.background=nerf++", f"model.bg_view_dependent={flag}"])
+        bg = FieldSet(cfg, 4, "object").background
+        with torch.no_grad():
+            for p in bg.rgb.parameters():  # freshly initialised heads are near-constant: make the input matter
+                p.normal_(0.0, 1.0)
+            _, rgb = bg(x, d)
+        assert torch.allclose(rgb[0], rgb[1]) == same
+
+
 def test_colour_loss_inside_masks_when_the_outside_is_not_one_colour(masked, tmp_path):
     """DTU's masked-out pixels are a white table in some views and a dark lab in others: fitting them to one
     colour fights the mask loss, so the colour loss keeps to the masks there (NeuS); the demo's white
