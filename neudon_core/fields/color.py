@@ -7,6 +7,8 @@ import math
 import torch
 from torch import nn
 
+from .draw_tail import draw_tail
+
 
 def frequency_encoding(d: torch.Tensor, n_freq: int) -> torch.Tensor:
     """[d, sin(2^k pi d), cos(2^k pi d)] for k < n_freq (view directions)."""
@@ -33,10 +35,12 @@ class LipschitzLinear(nn.Module):
     def bound(self) -> torch.Tensor:
         return nn.functional.softplus(self.kappa)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def weight_hat(self) -> torch.Tensor:
         w = self.lin.weight
-        scale = torch.clamp(self.bound() / w.abs().sum(1), max=1.0)
-        return nn.functional.linear(x, w * scale[:, None], self.lin.bias)
+        return w * torch.clamp(self.bound() / w.abs().sum(1), max=1.0)[:, None]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return nn.functional.linear(x, self.weight_hat(), self.lin.bias)
 
 
 class ColorNet(nn.Module):
@@ -77,14 +81,15 @@ class ColorNet(nn.Module):
         """Colours for several normals per point: normals_n (N, D, 3) -> (N, D, 3); the rest as in forward.
 
         The first layer is linear in its input, so it runs once at the mean normal and each draw adds only
-        W_normal (n_d - n): the same values as D full forwards, with the widest matmul done once."""
+        W_normal (n_d - n): the same values as D full forwards, with the widest matmul done once; the layers
+        after it run in cache-sized chunks (fields/draw_tail.py)."""
         first = self.layers[0]
-        w = first.lin.weight
-        w_hat = w * torch.clamp(first.bound() / w.abs().sum(1), max=1.0)[:, None]
+        w_hat = first.weight_hat()
         h0 = nn.functional.linear(self._inputs(x, z, normal, view_dir, image_ids), w_hat, first.lin.bias)
         i = x.shape[-1] + z.shape[-1]
-        dh = torch.einsum("ndk,hk->ndh", normals_n - normal[:, None], w_hat[:, i : i + 3])
-        return self._tail(h0[:, None] + dh)
+        tail = self.layers[1:]
+        return draw_tail(h0, normals_n - normal[:, None], w_hat[:, i : i + 3], [layer.weight_hat() for layer in tail],
+                         [layer.lin.bias for layer in tail])
 
     def lipschitz_loss(self) -> torch.Tensor:
         """prod_i softplus(kappa_i) (supp. eq. 7)."""

@@ -74,9 +74,12 @@ class GeometryNet(nn.Module):
     def sdf_and_features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(f (N,), grid features (N, E)) without the z outputs."""
         feats = self.grid(x)
+        return self._sdf_head(x, feats), feats
+
+    def _sdf_head(self, x: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         hpre = self.lin1(torch.cat([x, feats], dim=-1))
         a = nn.functional.softplus(hpre, beta=SOFTPLUS_BETA)
-        return a @ self.lin2.weight[0] + self.lin2.bias[0], feats
+        return a @ self.lin2.weight[0] + self.lin2.bias[0]
 
     def forward_with_grad(self, x: torch.Tensor):
         """-> (f, z, feats, grad f (N, 3)) with the gradient from the chain rule, no autograd on x."""
@@ -100,17 +103,38 @@ class GeometryNet(nn.Module):
         variance, for the Monte Carlo normals) needs no grid lookups of its own.
         """
         n = x.shape[0]
+        xt = (x[:, None, :] + self._stencil_offsets(x, step, with_laplacian, taps)).reshape(-1, 3)
+        ft, feats = self.sdf_and_features(xt)
+        return self._stencil_outputs(xt, ft, feats, step, n, taps, with_laplacian, tap_feats)
+
+    def forward_numerical(self, x: torch.Tensor, step: torch.Tensor, with_laplacian: bool = False, taps: int = 6,
+                          tap_feats: bool = False):
+        """forward(x) and numerical_grad(x, step, ...) with one grid lookup for the points and their taps.
+
+        Why: each grid call's backward gives the table its own sparse gradient, and autograd sums them
+        with a sparse add that costs ~20-35 ms at the cpu profile (the gradient touches nearly every row),
+        more than the lookups themselves. -> (f, z, feats, grad, fsum, taps) as the two calls give."""
+        n = x.shape[0]
+        xt = (x[:, None, :] + self._stencil_offsets(x, step, with_laplacian, taps)).reshape(-1, 3)
+        feats_all = self.grid(torch.cat([x, xt]))
+        feats, feats_t = feats_all[:n], feats_all[n:]
+        _, f, z = self._head(x, feats)
+        ft = self._sdf_head(xt, feats_t)
+        return (f, z, feats, *self._stencil_outputs(xt, ft, feats_t, step, n, taps, with_laplacian, tap_feats))
+
+    @staticmethod
+    def _stencil_offsets(x: torch.Tensor, step: torch.Tensor, with_laplacian: bool, taps: int) -> torch.Tensor:
         if taps == 4:
             if with_laplacian:
                 raise ValueError("the Laplacian needs the 6-tap stencil")
-            offs = torch.tensor(TETRA_STENCIL, device=x.device, dtype=x.dtype)[None] * step[:, None, None]  # (N, 4, 3)
-        elif taps == 6:
+            return torch.tensor(TETRA_STENCIL, device=x.device, dtype=x.dtype)[None] * step[:, None, None]  # (N, 4, 3)
+        if taps == 6:
             eye = torch.eye(3, device=x.device, dtype=x.dtype)
-            offs = torch.cat([eye, -eye], 0)[None] * step[:, None, None]  # (N, 6, 3)
-        else:
-            raise ValueError(f"numerical gradient taps must be 4 or 6, got {taps}")
-        xt = (x[:, None, :] + offs).reshape(-1, 3)
-        ft, feats = self.sdf_and_features(xt)
+            return torch.cat([eye, -eye], 0)[None] * step[:, None, None]  # (N, 6, 3)
+        raise ValueError(f"numerical gradient taps must be 4 or 6, got {taps}")
+
+    @staticmethod
+    def _stencil_outputs(xt, ft, feats, step, n: int, taps: int, with_laplacian: bool, tap_feats: bool):
         ft = ft.reshape(n, taps)
         grad = stencil_grad(ft, step)
         fsum = ft.sum(1) if with_laplacian else None

@@ -78,15 +78,16 @@ def _point_grads(geo, x: torch.Tensor, st: RenderState, want_taps: bool = False)
     if st.grad_mode == "analytic":
         f, z, feats, grad = geo.forward_with_grad(x)
     else:
-        f, z, feats = geo(x)
+        shape = x.shape[:1]
         if st.num_step_fixed > 0:
-            step = torch.full_like(f, st.num_step_fixed)
+            step = torch.full(shape, st.num_step_fixed, device=x.device, dtype=x.dtype)
         elif st.training:
-            step = (torch.rand_like(f) * st.num_step_max).clamp_min(st.num_step_min)
+            step = (torch.rand(shape, device=x.device, dtype=x.dtype) * st.num_step_max).clamp_min(st.num_step_min)
         else:
-            step = torch.full_like(f, st.num_step_min)
-        grad, fsum, extra = geo.numerical_grad(x, step, with_laplacian=st.laplacian,
-                                               taps=6 if st.laplacian else st.num_taps, tap_feats=want_taps)
+            step = torch.full(shape, st.num_step_min, device=x.device, dtype=x.dtype)
+        f, z, feats, grad, fsum, extra = geo.forward_numerical(x, step, with_laplacian=st.laplacian,
+                                                               taps=6 if st.laplacian else st.num_taps,
+                                                               tap_feats=want_taps)
         if st.laplacian:
             lap = (fsum - 6 * f) / step**2
         if extra is not None:

@@ -244,10 +244,14 @@ class Trainer:
         if x.shape[0] > lc.smooth_points:
             x = x[torch.randperm(x.shape[0], device=x.device)[: lc.smooth_points]]
         geo = self.fields.geometry
-        _, _, feats, g0 = geo.forward_with_grad(x)
+        with torch.no_grad():  # the tangent needs the normal first; one lookup with gradient then takes both
+            # points, as two would cost a sparse add of the grid's gradients (fields/geometry.forward_numerical)
+            tang = F.normalize(torch.cross(F.normalize(geo.forward_with_grad(x)[3], dim=-1), torch.randn_like(x),
+                                           dim=-1), dim=-1)
+        n = x.shape[0]
+        _, _, feats_all, g_all = geo.forward_with_grad(torch.cat([x, x + lc.smooth_eps * tang]))
+        feats, g0, g1 = feats_all[:n], g_all[:n], g_all[n:]
         n0 = F.normalize(g0, dim=-1)
-        tang = F.normalize(torch.cross(n0.detach(), torch.randn_like(x), dim=-1), dim=-1)
-        _, _, _, g1 = geo.forward_with_grad(x + lc.smooth_eps * tang)
         w = None
         if adaptive and self.fields.uncertainty is not None and out.var is not None:
             with torch.no_grad():

@@ -59,6 +59,30 @@ def test_tetrahedron_stencil_is_exact_for_linear_functions():
 
 
 @pytest.mark.parametrize("impl", ["reference", "fast"])
+def test_one_lookup_for_points_and_taps_equals_two(impl):
+    torch.manual_seed(0)
+    geo = GeometryNet(SPEC, hidden=32, z_dim=8, grid_impl=impl)
+    with torch.no_grad():
+        geo.grid.table.normal_(0, 0.1)
+        geo.lin1.weight[:, 3:].normal_(0, 0.3)
+    x = _shell_points(300)
+    step = 0.02 * torch.rand(300) + 1e-3
+    params = [geo.grid.table, geo.lin1.weight]
+    outs = []
+    for fused in (False, True):
+        if fused:
+            f, z, feats, g, _, taps = geo.forward_numerical(x, step, taps=4, tap_feats=True)
+        else:
+            f, z, feats = geo(x)
+            g, _, taps = geo.numerical_grad(x, step, taps=4, tap_feats=True)
+        loss = (f**2).sum() + z.sum() + ((g.norm(dim=-1) - 1) ** 2).sum() + taps[1].sum()
+        grads = [t.to_dense() for t in torch.autograd.grad(loss, params)]
+        outs.append((f, z, g, taps[0], taps[1], *grads))
+    for a, b in zip(*outs):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("impl", ["reference", "fast"])
 def test_analytic_gradient_equals_autograd_after_training_noise(impl):
     torch.manual_seed(0)
     geo = GeometryNet(SPEC, hidden=32, z_dim=8, grid_impl=impl)

@@ -95,12 +95,12 @@ def _plane_fields(colors: str):
     from neudon_core.fields.fieldset import FieldSet
     from neudon_core.fields.geometry import GeometryNet
 
-    class Plane(GeometryNet):
-        def forward(self, x):
-            return -x[:, 2], torch.zeros(x.shape[0], self.z_dim), self.grid(x)
+    class Plane(GeometryNet):  # the heads every lookup path (points, stencil taps) reads the SDF from
+        def _head(self, x, feats):
+            return None, -x[:, 2], torch.zeros(x.shape[0], self.z_dim)
 
-        def sdf_and_features(self, x):
-            return -x[:, 2], self.grid(x)
+        def _sdf_head(self, x, feats):
+            return -x[:, 2]
 
     cfg = resolve_config("neudonatello", "cpu", 100, TINY + ["proposal.enabled=false", "proposal.n_final=64",
                                                             f"render.mc_colors={colors}"])
