@@ -29,8 +29,34 @@ HELP = """Evaluate a reconstruction against ground truth.
 
 TARGET is a run folder (RUN/mesh.ply against the scene's gt_mesh, in the scene's normalised frame, F1 at 0.01 and 0.005, output in RUN/eval/) or a mesh / point-cloud file (needs --gt in the same frame; default threshold 1% of the GT bounding-box diagonal; output in MESH_eval/).
 
+--views: the run's held-out photos instead of geometry (no ground truth needed): PSNR, SSIM, in the masks, on the surface's pixels and on the rest, and after a per-image exposure fit; a table, RUN/eval/views.json and a photo | render | error | normals picture, views.png.
+
 --protocol tnt: the official Tanks and Temples procedure on --scene-dir DIR --scene NAME (per-scene tau). --protocol scannetpp: culled to what the scene's cameras see, threshold 0.025. --uncertainty: sparsification of the mesh's sdf_variance against its GT error (AUSE).
 """
+
+def _eval_views(run_dir: Path, out: Path, n_views: int) -> None:
+    from neudon_core.evaluate.views import evaluate_views
+    from neudon_core.progress import make_progress
+    from rich.table import Table
+
+    bar = make_progress()
+    with bar:
+        task = bar.add_task("held-out views", total=None, status="")
+        res = evaluate_views(run_dir, out, n_views, on_view=lambda k, n: bar.update(task, completed=k, total=n))
+    fmt = lambda v, d=2: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
+    t = Table(title=f"neudon eval --views ({res['size'][0]}x{res['size'][1]}, step {res['step']})")
+    for col in ("view", "PSNR", "SSIM", "in mask", "surface px", "PSNR surface", "PSNR rest", "right half",
+                "+ exposure fit"):
+        t.add_column(col, justify="left" if col == "view" else "right")
+    for r in res["views"] + [dict(res["mean"], name="mean")]:
+        t.add_row(r["name"], fmt(r["psnr"]), fmt(r["ssim"], 3), fmt(r["psnr_mask"]), f"{100 * r['surface_share']:.0f} %",
+                  fmt(r["psnr_surface"]), fmt(r["psnr_rest"]), fmt(r["psnr_right"]), fmt(r["psnr_right_exposure"]))
+    results.print(t)
+    console.print("surface px: the pixels the SDF covers (opacity > 0.5); rest: the background model or empty space. "
+                  "Right half + exposure fit: a gain and offset per channel fitted on the left half (NeRF-W): what "
+                  "the camera's exposure changes cost.", highlight=False)
+    console.print(f"written: {out / 'views.json'}, {res['picture']}", highlight=False, soft_wrap=True)
+
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("eval", help=HELP)
@@ -54,6 +80,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         allow_non_manifold: bool = typer.Option(False, "--allow-non-manifold", help="Evaluate a non-manifold mesh (warning only)."),
         no_ply: bool = typer.Option(False, "--no-ply", help="Skip the error-coloured PLYs."),
         force: bool = typer.Option(False, "--force", help="Overwrite report files in -o that neudon eval did not write."),
+        views: bool = typer.Option(False, "--views", help="Runs: score the held-out photos (image error by region, exposure) instead of geometry."),
+        n_views: int = typer.Option(0, "--n-views", show_default="all held-out views", help="With --views: this many, spread over the held-out views."),
     ) -> None:
         from neudon_core.evaluate import report
         from neudon_core.evaluate.run_folder import Evaluation, evaluate_mesh_pair, evaluate_run, tnt_log_for_run
@@ -65,6 +93,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         if out is not None:
             report.check_report_dir(out, force)  # before minutes of evaluation
         is_run = target.is_dir()
+        if views:
+            if not is_run:
+                raise InputError(f"{target}: --views needs a run folder (it renders the run's held-out views)")
+            runs.check_run(target)
+            _eval_views(target, out or target / runs.EVAL, n_views)
+            return
         if is_run:
             runs.check_run(target, need_checkpoint=False)
         elif not target.exists():

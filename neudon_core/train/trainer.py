@@ -333,17 +333,21 @@ class Trainer:
         res["gt"] = gt.cpu().numpy()
         return res
 
+    def eval_width(self, frame_index: int) -> int:
+        """Render width that keeps the long side within train.eval_max_side (0: the camera's own size)."""
+        cap = self.cfg.train.eval_max_side
+        cam = self.scene.frames[frame_index].camera
+        if cap > 0 and max(cam.width, cam.height) > cap:
+            return max(1, int(round(cam.width * cap / max(cam.width, cam.height))))
+        return 0
+
     def evaluate(self, n_views: int, width: int = 0, progress: bool = False) -> float | None:
         """Mean held-out PSNR; `width` 0 keeps the long side within train.eval_max_side (12 MP photos at full
         size take many minutes per view on a CPU; the cpu profile trains below that size anyway)."""
         test = self.scene.split_indices("test")
         if not test or n_views <= 0:
             return None
-        cap = self.cfg.train.eval_max_side
-        if width == 0 and cap > 0:
-            cam = self.scene.frames[test[0]].camera
-            if max(cam.width, cam.height) > cap:
-                width = max(1, int(round(cam.width * cap / max(cam.width, cam.height))))
+        width = width or self.eval_width(test[0])
         pick = [test[int(round(i))] for i in np.linspace(0, len(test) - 1, min(n_views, len(test)))]
         rng = torch.get_rng_state()
         mses, mses_mask = [], []
