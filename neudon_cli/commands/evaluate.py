@@ -45,16 +45,16 @@ def _eval_views(run_dir: Path, out: Path, n_views: int) -> None:
         res = evaluate_views(run_dir, out, n_views, on_view=lambda k, n: bar.update(task, completed=k, total=n))
     fmt = lambda v, d=2: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
     t = Table(title=f"neudon eval --views ({res['size'][0]}x{res['size'][1]}, step {res['step']})")
-    for col in ("view", "PSNR", "SSIM", "in mask", "surface px", "PSNR surface", "PSNR rest", "right half",
-                "+ exposure fit"):
-        t.add_column(col, justify="left" if col == "view" else "right")
+    for col in ("view", "PSNR", "SSIM", "mask", "surf %", "surf", "rest", "right", "+exp"):
+        t.add_column(col, justify="left" if col == "view" else "right", no_wrap=col != "view")
     for r in res["views"] + [dict(res["mean"], name="mean")]:
-        t.add_row(r["name"], fmt(r["psnr"]), fmt(r["ssim"], 3), fmt(r["psnr_mask"]), f"{100 * r['surface_share']:.0f} %",
+        t.add_row(r["name"], fmt(r["psnr"]), fmt(r["ssim"], 3), fmt(r["psnr_mask"]), f"{100 * r['surface_share']:.0f}",
                   fmt(r["psnr_surface"]), fmt(r["psnr_rest"]), fmt(r["psnr_right"]), fmt(r["psnr_right_exposure"]))
     results.print(t)
-    console.print("surface px: the pixels the SDF covers (opacity > 0.5); rest: the background model or empty space. "
-                  "Right half + exposure fit: a gain and offset per channel fitted on the left half (NeRF-W): what "
-                  "the camera's exposure changes cost.", highlight=False)
+    console.print("PSNR in dB. mask: inside the scene's masks; surf %, surf: the pixels the SDF covers (opacity > 0.5) "
+                  "and their PSNR; rest: the other pixels (the background model, or nothing); right: the right half "
+                  "(in the masks, where there are masks); +exp: the same after a gain and offset per channel fitted "
+                  "on the left half (NeRF-W's protocol): what the camera's exposure changes cost.", highlight=False)
     console.print(f"written: {out / 'views.json'}, {res['picture']}", highlight=False, soft_wrap=True)
 
 

@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 SURFACE_OPACITY = 0.5  # a pixel is the surface's where the SDF's accumulated opacity passes this
+PICTURE_ROWS = 8  # views in views.png (spread over the held-out ones; the table has them all)
 
 
 @dataclass
@@ -29,8 +30,8 @@ class ViewScore:
     surface_share: float  # share of the pixels the SDF covers
     psnr_surface: float | None  # those pixels (None: none)
     psnr_rest: float | None  # the others: background model or empty space (None: none)
-    psnr_right: float  # the right half as rendered
-    psnr_right_exposure: float  # the right half after a gain and offset per channel fitted on the left half
+    psnr_right: float | None  # the right half as rendered (inside the mask where there is one)
+    psnr_right_exposure: float | None  # the same after a gain and offset per channel fitted on the left half
 
 
 def psnr(a: np.ndarray, b: np.ndarray, where: np.ndarray | None = None) -> float | None:
@@ -73,11 +74,13 @@ def score_view(frame: int, name: str, render: dict[str, np.ndarray], mask: np.nd
     surf = acc > SURFACE_OPACITY if acc is not None else np.ones((H, W), bool)
     left = np.zeros((H, W), bool)
     left[:, : W // 2] = True
-    right = ~left
+    region = np.ones((H, W), bool) if mask is None else mask  # a masked scene is judged inside its masks
+    fit, right = left & region, ~left & region
+    exposed = exposure_fit(rgb, gt, fit) if fit.sum() >= 16 else rgb
     return ViewScore(frame=frame, name=name, psnr=psnr(rgb, gt), ssim=ssim(rgb, gt),
                      psnr_mask=None if mask is None else psnr(rgb, gt, mask),
                      surface_share=float(surf.mean()), psnr_surface=psnr(rgb, gt, surf), psnr_rest=psnr(rgb, gt, ~surf),
-                     psnr_right=psnr(rgb, gt, right), psnr_right_exposure=psnr(exposure_fit(rgb, gt, left), gt, right))
+                     psnr_right=psnr(rgb, gt, right), psnr_right_exposure=psnr(exposed, gt, right))
 
 
 def mean_score(rows: list[ViewScore]) -> dict[str, float | None]:
@@ -90,14 +93,18 @@ def mean_score(rows: list[ViewScore]) -> dict[str, float | None]:
     return out
 
 
-def error_map(render: dict[str, np.ndarray], vmax: float = 0.25) -> np.ndarray:
+def error_map(render: dict[str, np.ndarray], mask: np.ndarray | None = None, vmax: float = 0.25) -> np.ndarray:
+    """|render - photo| coloured; outside a mask (what a masked scene does not reconstruct) grey."""
     import matplotlib
 
     e = np.abs(np.clip(render["rgb"], 0, 1) - render["gt"]).mean(-1)
-    return matplotlib.colormaps["inferno"](np.clip(e / vmax, 0, 1))[..., :3]
+    out = matplotlib.colormaps["inferno"](np.clip(e / vmax, 0, 1))[..., :3]
+    if mask is not None:
+        out[~mask] = 0.35
+    return out
 
 
-def picture(renders: list[tuple[ViewScore, dict[str, np.ndarray]]], path: Path) -> Path:
+def picture(renders: list[tuple[ViewScore, dict[str, np.ndarray], np.ndarray | None]], path: Path) -> Path:
     """One row per view: photo | render | |error| | normals, titled with the view's figures."""
     import matplotlib
 
@@ -110,12 +117,13 @@ def picture(renders: list[tuple[ViewScore, dict[str, np.ndarray]]], path: Path) 
     cols = 4
     fig, axes = plt.subplots(len(renders), cols, figsize=(cols * 2.6 * w / max(h, 1), 2.7 * len(renders)), dpi=100,
                              squeeze=False)
-    for row, (s, r) in zip(axes, renders):
+    for row, (s, r, mask) in zip(axes, renders):
         fg = (r["acc"] > SURFACE_OPACITY)[..., None] if "acc" in r else 1.0
         normal = np.clip(r["normal_cam"] * np.array([0.5, -0.5, -0.5]) + 0.5, 0, 1) * fg
         extra = "" if s.psnr_mask is None else f", {s.psnr_mask:.2f} in mask"
         panels = [(f"photo {s.name}", r["gt"]), (f"render {s.psnr:.2f} dB{extra}", np.clip(r["rgb"], 0, 1)),
-                  ("|error| (0-0.25)", error_map(r)), ("normals", normal)]
+                  ("|error| (0-0.25)" + ("" if mask is None else ", grey: outside the mask"), error_map(r, mask)),
+                  ("normals", normal)]
         for ax, (title, img) in zip(row, panels):
             ax.imshow(img)
             ax.set_title(title, fontsize=8)
@@ -142,7 +150,9 @@ def evaluate_views(run_dir: str | Path, out_dir: str | Path, n_views: int = 0, w
     if 0 < n_views < len(test):
         test = [test[int(round(i))] for i in np.linspace(0, len(test) - 1, n_views)]
     rows: list[ViewScore] = []
-    renders = []
+    renders = []  # only those the picture shows: a 12 MP capture's maps are large
+    shown = {int(round(i)) for i in np.linspace(0, len(test) - 1, min(len(test), PICTURE_ROWS))}
+    size = None
     for k, fi in enumerate(test):
         r = tr.render_image(fi, width or tr.eval_width(fi))
         mask = tr.scene.load_mask(fi)
@@ -151,14 +161,16 @@ def evaluate_views(run_dir: str | Path, out_dir: str | Path, n_views: int = 0, w
 
             mask = cv2.resize(mask.astype(np.uint8), (r["gt"].shape[1], r["gt"].shape[0]),
                               interpolation=cv2.INTER_NEAREST) > 0
-        s = score_view(fi, Path(tr.scene.frames[fi].file).name, r, mask)
+        s = score_view(fi, Path(tr.scene.frames[fi].file).stem, r, mask)
         rows.append(s)
-        renders.append((s, r))
+        size = list(r["gt"].shape[:2][::-1])
+        if k in shown:
+            renders.append((s, r, mask))
         if on_view is not None:
             on_view(k + 1, len(test))
     out.mkdir(parents=True, exist_ok=True)
     pic = picture(renders, out / "views.png")
     res = {"run": str(run_dir), "step": tr.step_i, "views": [asdict(r) for r in rows], "mean": mean_score(rows),
-           "size": list(renders[0][1]["gt"].shape[:2][::-1]), "picture": str(pic)}
+           "size": size, "picture": str(pic)}
     write_json(out / "views.json", res)
     return res

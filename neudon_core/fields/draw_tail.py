@@ -16,9 +16,9 @@ from torch import Tensor
 ROWS_PER_CHUNK = 4096  # (points x draws) rows per chunk: 4096 x 64 floats = 1 MiB per activation
 
 
-def _chunks(n_points: int, n_draws: int) -> range:
+def _chunks(n_points: int, n_draws: int) -> list[slice]:
     step = max(1, ROWS_PER_CHUNK // max(n_draws, 1))
-    return range(0, n_points, step)
+    return [slice(a, a + step) for a in range(0, n_points, step)]
 
 
 def _forward_chunk(h0: Tensor, dn: Tensor, wn: Tensor, ws: list[Tensor], bs: list[Tensor], keep: bool):
@@ -44,8 +44,7 @@ class DrawTail(torch.autograd.Function):
         P, N = dn.shape[:2]
         out = h0.new_empty(P, N, ws[-1].shape[0])
         with torch.no_grad():
-            for a in _chunks(P, N):
-                sl = slice(a, a + max(1, ROWS_PER_CHUNK // max(N, 1)))
+            for sl in _chunks(P, N):
                 out[sl] = _forward_chunk(h0[sl], dn[sl], wn, ws, bs, keep=False)[1]
         ctx.save_for_backward(h0, dn, wn, out, *wb)
         return out
@@ -62,9 +61,7 @@ class DrawTail(torch.autograd.Function):
         g_wn_t = torch.zeros_like(wn_t)
         g_ws = [torch.zeros_like(w) for w in ws]
         g_bs = [torch.zeros_like(b) for b in bs]
-        step = max(1, ROWS_PER_CHUNK // max(N, 1))
-        for a in _chunks(P, N):
-            sl = slice(a, a + step)
+        for sl in _chunks(P, N):
             acts, _ = _forward_chunk(h0[sl], dn[sl], wn, ws, bs, keep=True)
             o = out[sl]
             g = (g_out[sl] * o * (1.0 - o)).reshape(-1, o.shape[-1])  # (C*N, 3) through the sigmoid
