@@ -58,13 +58,18 @@ def test_tetrahedron_stencil_is_exact_for_linear_functions():
         geo.numerical_grad(x, step, taps=5)
 
 
-@pytest.mark.parametrize("impl", ["reference", "fast"])
-def test_one_lookup_for_points_and_taps_equals_two(impl):
+def _trained_looking_geometry(impl: str) -> GeometryNet:
     torch.manual_seed(0)
     geo = GeometryNet(SPEC, hidden=32, z_dim=8, grid_impl=impl)
     with torch.no_grad():
         geo.grid.table.normal_(0, 0.1)
-        geo.lin1.weight[:, 3:].normal_(0, 0.3)
+        geo.lin1.weight[:, 3:].normal_(0, 0.3)  # the init zeroes these; training does not
+    return geo
+
+
+@pytest.mark.parametrize("impl", ["reference", "fast"])
+def test_one_lookup_for_points_and_taps_equals_two(impl):
+    geo = _trained_looking_geometry(impl)
     x = _shell_points(300)
     step = 0.02 * torch.rand(300) + 1e-3
     params = [geo.grid.table, geo.lin1.weight]
@@ -84,11 +89,7 @@ def test_one_lookup_for_points_and_taps_equals_two(impl):
 
 @pytest.mark.parametrize("impl", ["reference", "fast"])
 def test_analytic_gradient_equals_autograd_after_training_noise(impl):
-    torch.manual_seed(0)
-    geo = GeometryNet(SPEC, hidden=32, z_dim=8, grid_impl=impl)
-    with torch.no_grad():
-        geo.grid.table.normal_(0, 0.1)
-        geo.lin1.weight[:, 3:].normal_(0, 0.3)  # the init zeroes these; training does not
+    geo = _trained_looking_geometry(impl)
     x = _shell_points(500).requires_grad_(True)
     f = geo.sdf(x)
     g_auto = torch.autograd.grad(f.sum(), x)[0]
