@@ -190,7 +190,8 @@ class TrainConfig:
     downscale: int = 0  # train (and evaluate) on images shrunk by this factor; 0: the smallest keeping max_side
     max_side: int = 0  # with downscale 0: longest image side in pixels (0 = full size)
     chunk: int = 1024  # rays per chunk when rendering whole images
-    mask_rays: float = 0.0  # where colour losses keep to the masks: share of rays drawn inside them (rest uniform)
+    mask_rays: float = 0.75  # where colour losses keep to the masks (a backdrop that varies): share of rays drawn
+    # inside them; the rest uniform, so the mask loss still sees the background (dtu_scan24, examples/benchmarks.md)
     batch_images: int = 0  # rays of a batch from this many images (0: uniform over all pixels); a per-image
     # scale-and-shift depth fit needs many rays of one image (MonoSDF draws each batch from one image)
 

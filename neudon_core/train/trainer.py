@@ -133,6 +133,10 @@ class Trainer:
         elif self.fields.uncertainty is not None:
             self.fields.uncertainty.requires_grad_(True)
 
+    def mask_ray_share(self) -> float:
+        """Share of a batch's rays drawn inside the masks: only where the colour loss keeps to them."""
+        return self.cfg.train.mask_rays if self.rgb_in_mask else 0.0
+
     def render_state(self, step: int, training: bool = True) -> RenderState:
         cfg = self.cfg
         set_ = stage_settings(cfg, stage_at(cfg, step))
@@ -268,7 +272,7 @@ class Trainer:
         if cfg.schedule.coarse_to_fine and hasattr(self.fields.geometry.grid, "level_mask"):
             self.fields.geometry.grid.level_mask(S.active_levels(cfg, step))
         n_rays = cfg.train.rays_stage2 if (self.stage == 2 and cfg.train.rays_stage2 > 0) else cfg.train.rays
-        batch = self.data.sample(n_rays, cfg.train.mask_rays if self.rgb_in_mask else 0.0, cfg.train.batch_images)
+        batch = self.data.sample(n_rays, self.mask_ray_share(), cfg.train.batch_images)
         st = self.render_state(step)
         out = render_rays(self.fields, batch["o"], batch["d"], batch["near"], batch["far"], batch["image_ids"], st,
                           cfg, self.data.bg_color)
@@ -629,7 +633,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         if hint:
             info["hint"] = hint
         if trainer.data.mask is not None:
-            info["masks"] = ("colour loss inside the masks only (the masked-out pixels are not one colour)"
+            info["masks"] = (f"colour loss inside the masks only (the masked-out pixels are not one colour), "
+                             f"{cfg.train.mask_rays:.0%} of the rays drawn inside them"
                              if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")
         on_start(cfg, trainer.step_i, str(dev), info)
     health = HealthCheck(cfg, scene)

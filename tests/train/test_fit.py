@@ -329,6 +329,19 @@ def test_mask_rays_draws_that_share_inside_the_masks(tiny_scene):
     assert uniform < 0.7 and inside >= 0.75 + 0.25 * uniform - 0.03
 
 
+def test_colour_in_the_masks_draws_most_rays_there_by_default(tiny_scene):
+    """A masked capture with a varying backdrop (DTU) fits its colour in the masks: by default 3/4 of a batch's
+    rays come from inside them; a plain backdrop (colour on every pixel) keeps uniform rays."""
+    from neudon_core.train.trainer import Trainer
+
+    shares = {}
+    for region in ("mask", "all"):
+        tr = Trainer(Scene.load(tiny_scene), tiny(extra=[f"loss.rgb_region={region}"]), torch.device("cpu"))
+        batch = tr.data.sample(4000, tr.mask_ray_share())
+        shares[region] = float(batch["mask"].float().mean())
+    assert shares["mask"] >= 0.75 and shares["all"] < 0.7
+
+
 def test_a_finished_run_can_be_extended(tiny_scene, tmp_path):
     """fit --resume --iters N on a finished run: it goes on from its step, stage 2 stays stage 2."""
     from neudon_core.method.stages import stage_at
