@@ -35,7 +35,7 @@ TARGET is a run folder (RUN/mesh.ply against the scene's gt_mesh, in the scene's
 """
 
 def _eval_views(run_dir: Path, out: Path, n_views: int) -> None:
-    from neudon_core.evaluate.views import evaluate_views
+    from neudon_core.report.heldout_views import evaluate_views
     from neudon_core.progress import make_progress
     from rich.table import Table
 

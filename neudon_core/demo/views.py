@@ -22,26 +22,11 @@ PANEL_FILES = {
 }
 
 
-def trainer_for_run(run_dir: str | Path, device: str | None = None):
-    """A Trainer holding a run's last checkpoint, at its stage, for rendering whole images."""
-    from ..device import pick_device
-    from ..checkpoint import load_fields
-    from ..method.stages import stage_at
-    from ..train.trainer import Trainer
-
-    fields, cfg, scene, ck = load_fields(run_dir, device)
-    dev = next(fields.parameters()).device if device is None else pick_device(device)
-    trainer = Trainer(scene, cfg, dev)
-    trainer.fields.load_state_dict(fields.state_dict())
-    trainer.fields.eval()
-    trainer.step_i = int(ck["step"])
-    trainer.apply_stage(stage_at(cfg, trainer.step_i))
-    return trainer
-
-
 def render_held_out(run_dir: str | Path, frame_index: int | None = None, width: int = 0, device: str | None = None) -> tuple[int, dict[str, np.ndarray]]:
     """(frame index, the trainer's render_image() maps) of a held-out frame of a trained run."""
-    trainer = trainer_for_run(run_dir, device)
+    from ..train.trainer import Trainer
+
+    trainer = Trainer.from_run(run_dir, device)
     if frame_index is None:
         frame_index = (trainer.scene.split_indices("test") or trainer.scene.split_indices("train"))[0]
     return frame_index, trainer.render_image(frame_index, width)

@@ -108,6 +108,20 @@ class Trainer:
         rr = cfg.loss.rgb_region
         self.rgb_in_mask = self.data.mask is not None and (rr == "mask" or (rr == "auto" and not self.data.plain_outside))
 
+    @classmethod
+    def from_run(cls, run_dir: str | Path, device: str | None = None) -> "Trainer":
+        """A Trainer holding a run's last checkpoint, at its stage, for rendering whole images."""
+        from ..checkpoint import load_fields
+
+        fields, cfg, scene, ck = load_fields(run_dir, device)
+        dev = next(fields.parameters()).device if device is None else pick_device(device)
+        trainer = cls(scene, cfg, dev)
+        trainer.fields.load_state_dict(fields.state_dict())
+        trainer.fields.eval()
+        trainer.step_i = int(ck["step"])
+        trainer.apply_stage(stage_at(cfg, trainer.step_i))
+        return trainer
+
     def initialise_shape(self) -> None:
         """A new run's starting shape where the config asks for more than the geometric init (rooms: the box the
         photos' lines outline, train/room_init.py); a resumed run takes its checkpoint's instead."""

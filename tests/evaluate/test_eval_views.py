@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from neudon_core.evaluate.views import exposure_fit, psnr, score_view, ssim
+from neudon_core.report.heldout_views import exposure_fit, psnr, score_view, ssim
 
 
 def _photo(h=40, w=60, seed=0):

@@ -139,11 +139,11 @@ def evaluate_views(run_dir: str | Path, out_dir: str | Path, n_views: int = 0, w
     """Render the run's held-out views (all, or `n_views` spread over them), score each, and write
     OUT/views.json and OUT/views.png. -> the JSON's content."""
     from ..atomic import write_json
-    from ..demo.views import trainer_for_run
     from ..errors import InputError
+    from ..train.trainer import Trainer
 
     run_dir, out = Path(run_dir), Path(out_dir)
-    tr = trainer_for_run(run_dir, device)
+    tr = Trainer.from_run(run_dir, device)
     test = tr.scene.split_indices("test")
     if not test:
         raise InputError(f"{run_dir}: the scene {tr.scene.root} has no held-out views (split 'test')")
