@@ -9,6 +9,8 @@ from torch import nn
 
 from .draw_tail import draw_tail
 
+CHUNKED_DEVICES = ("cpu",)  # where forward_draws runs its tail in cache-sized chunks (fields/draw_tail.py)
+
 
 def frequency_encoding(d: torch.Tensor, n_freq: int) -> torch.Tensor:
     """[d, sin(2^k pi d), cos(2^k pi d)] for k < n_freq (view directions)."""
@@ -87,8 +89,11 @@ class ColorNet(nn.Module):
         w_hat = first.weight_hat()
         h0 = nn.functional.linear(self._inputs(x, z, normal, view_dir, image_ids), w_hat, first.lin.bias)
         i = x.shape[-1] + z.shape[-1]
+        dn = normals_n - normal[:, None]
+        if h0.device.type not in CHUNKED_DEVICES:  # a GPU is not memory-bound here; chunks would only add launches
+            return self._tail(h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3]))
         tail = self.layers[1:]
-        return draw_tail(h0, normals_n - normal[:, None], w_hat[:, i : i + 3], [layer.weight_hat() for layer in tail],
+        return draw_tail(h0, dn, w_hat[:, i : i + 3], [layer.weight_hat() for layer in tail],
                          [layer.lin.bias for layer in tail])
 
     def lipschitz_loss(self) -> torch.Tensor:

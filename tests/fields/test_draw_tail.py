@@ -7,9 +7,14 @@ import neudon_core.fields.draw_tail as DT
 from neudon_core.fields.color import ColorNet
 
 
-@pytest.mark.parametrize("rows", [7, 4096])  # many chunks with a ragged last one, and a single chunk
+@pytest.mark.parametrize("rows", [7, 4096, 0])  # many chunks with a ragged last one, one chunk, the plain path
 def test_draw_colours_match_full_forwards_in_value_and_gradient(monkeypatch, rows):
-    monkeypatch.setattr(DT, "ROWS_PER_CHUNK", rows)
+    import neudon_core.fields.color as C
+
+    if rows:
+        monkeypatch.setattr(DT, "ROWS_PER_CHUNK", rows)
+    else:  # what a GPU runs
+        monkeypatch.setattr(C, "CHUNKED_DEVICES", ())
     torch.manual_seed(1)
     net = ColorNet(6, 3, hidden=16, layers=3, appearance_dim=4, dir_freq=2).double()
     P, N = 11, 5
