@@ -47,5 +47,6 @@ def save_view_pngs(maps: dict[str, np.ndarray], out_dir: str | Path) -> dict[str
 
 
 def view_psnr(maps: dict[str, np.ndarray]) -> float:
-    mse = float(((np.clip(maps["rgb"], 0, 1) - maps["gt"]) ** 2).mean())
-    return float(-10 * np.log10(max(mse, 1e-12)))
+    from ..report.heldout_views import psnr
+
+    return psnr(maps["rgb"], maps["gt"])

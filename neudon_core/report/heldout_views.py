@@ -10,7 +10,7 @@ and scored on the right half (NeRF-W's protocol for appearance that varies per i
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -86,8 +86,7 @@ def score_view(frame: int, name: str, render: dict[str, np.ndarray], mask: np.nd
 def mean_score(rows: list[ViewScore]) -> dict[str, float | None]:
     """Mean over views of each figure (PSNR as the mean of per-view dB, as the held-out PSNR of `fit`)."""
     out: dict[str, float | None] = {}
-    for k in ("psnr", "ssim", "psnr_mask", "surface_share", "psnr_surface", "psnr_rest", "psnr_right",
-              "psnr_right_exposure"):
+    for k in (f.name for f in fields(ViewScore) if f.name not in ("frame", "name")):
         v = [getattr(r, k) for r in rows if getattr(r, k) is not None]
         out[k] = float(np.mean(v)) if v else None
     return out
@@ -144,23 +143,16 @@ def evaluate_views(run_dir: str | Path, out_dir: str | Path, n_views: int = 0, w
 
     run_dir, out = Path(run_dir), Path(out_dir)
     tr = Trainer.from_run(run_dir, device)
-    test = tr.scene.split_indices("test")
+    test = tr.held_out(n_views)
     if not test:
         raise InputError(f"{run_dir}: the scene {tr.scene.root} has no held-out views (split 'test')")
-    if 0 < n_views < len(test):
-        test = [test[int(round(i))] for i in np.linspace(0, len(test) - 1, n_views)]
     rows: list[ViewScore] = []
     renders = []  # only those the picture shows: a 12 MP capture's maps are large
     shown = {int(round(i)) for i in np.linspace(0, len(test) - 1, min(len(test), PICTURE_ROWS))}
     size = None
     for k, fi in enumerate(test):
         r = tr.render_image(fi, width or tr.eval_width(fi))
-        mask = tr.scene.load_mask(fi)
-        if mask is not None and mask.shape != r["gt"].shape[:2]:
-            import cv2
-
-            mask = cv2.resize(mask.astype(np.uint8), (r["gt"].shape[1], r["gt"].shape[0]),
-                              interpolation=cv2.INTER_NEAREST) > 0
+        mask = tr.view_mask(fi, r["gt"].shape[:2])
         s = score_view(fi, Path(tr.scene.frames[fi].file).stem, r, mask)
         rows.append(s)
         size = list(r["gt"].shape[:2][::-1])

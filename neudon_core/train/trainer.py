@@ -359,14 +359,29 @@ class Trainer:
             return max(1, int(round(cam.width * cap / max(cam.width, cam.height))))
         return 0
 
+    def held_out(self, n_views: int = 0) -> list[int]:
+        """The held-out frames: all of them, or `n_views` spread evenly over them."""
+        test = self.scene.split_indices("test")
+        if 0 < n_views < len(test):
+            return [test[int(round(i))] for i in np.linspace(0, len(test) - 1, n_views)]
+        return test
+
+    def view_mask(self, frame_index: int, shape: tuple[int, ...]) -> np.ndarray | None:
+        """The frame's mask at a render's (H, W) (nearest neighbour), or None."""
+        m = self.scene.load_mask(frame_index)
+        if m is not None and m.shape != tuple(shape):
+            import cv2
+
+            m = cv2.resize(m.astype(np.uint8), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST) > 0
+        return m
+
     def evaluate(self, n_views: int, width: int = 0, progress: bool = False) -> float | None:
         """Mean held-out PSNR; `width` 0 keeps the long side within train.eval_max_side (12 MP photos at full
         size take many minutes per view on a CPU; the cpu profile trains below that size anyway)."""
-        test = self.scene.split_indices("test")
-        if not test or n_views <= 0:
+        pick = self.held_out(n_views)
+        if not pick or n_views <= 0:
             return None
-        width = width or self.eval_width(test[0])
-        pick = [test[int(round(i))] for i in np.linspace(0, len(test) - 1, min(n_views, len(test)))]
+        width = width or self.eval_width(pick[0])
         rng = torch.get_rng_state()
         mses, mses_mask = [], []
         bar = make_progress(transient=True) if progress else None
@@ -380,14 +395,9 @@ class Trainer:
                                       (lambda d, t, k=k: bar.update(task, completed=k + d / t)))
                 se = ((np.clip(r["rgb"], 0, 1) - r["gt"]) ** 2).mean(-1)
                 mses.append(float(se.mean()))
-                m = self.scene.load_mask(i)
-                if m is not None:
-                    if m.shape != se.shape:
-                        import cv2
-
-                        m = cv2.resize(m.astype(np.uint8), (se.shape[1], se.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
-                    if m.any():
-                        mses_mask.append(float(se[m].mean()))
+                m = self.view_mask(i, se.shape)
+                if m is not None and m.any():
+                    mses_mask.append(float(se[m].mean()))
         finally:
             if bar is not None:
                 bar.stop()
