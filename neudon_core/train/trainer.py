@@ -378,8 +378,8 @@ class Trainer:
     def evaluate(self, n_views: int, width: int = 0, progress: bool = False) -> float | None:
         """Mean held-out PSNR; `width` 0 keeps the long side within train.eval_max_side (12 MP photos at full
         size take many minutes per view on a CPU; the cpu profile trains below that size anyway)."""
-        pick = self.held_out(n_views)
-        if not pick or n_views <= 0:
+        pick = self.held_out(n_views) if n_views > 0 else []
+        if not pick:
             return None
         width = width or self.eval_width(pick[0])
         rng = torch.get_rng_state()
@@ -658,7 +658,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             info["hint"] = hint
         if trainer.data.mask is not None:
             info["masks"] = (f"colour loss inside the masks only (the masked-out pixels are not one colour), "
-                             f"{cfg.train.mask_rays:.0%} of the rays drawn inside them"
+                             f"{trainer.mask_ray_share():.0%} of the rays drawn inside them"
                              if trainer.rgb_in_mask else "colour loss on every pixel (the masked-out pixels are one colour)")
         on_start(cfg, trainer.step_i, str(dev), info)
     health = HealthCheck(cfg, scene)
