@@ -64,8 +64,10 @@ register_profile(Variant("cpu", "the same method smaller and shorter, for 2 CPU 
     "model.scale_floor": 4e-3,  # half the final-sample spacing near the surface
     "proposal.samples": (64, 32), "proposal.finest": (64, 128), "proposal.n_final": 32, "proposal.log2_table": 14,
     "schedule.lr": 1e-2, "schedule.decay": "exp", "schedule.exp_final": 0.05, "schedule.warmup_frac": 0.02,
-    "schedule.s_bound_ends": (0.01, 8e-3),
-    "train.iters": 3500, "train.num_step_max": 0.02, "train.num_step_min": 1.0 / (4 * 256), "train.num_taps": 4,
+    # stage 1 costs ~3x a stage-2 step (per-draw colours) and stage 2's scale waits on its bound: a short
+    # stage 1 and a softer stage-2 end buy more held-out PSNR per minute (examples/benchmarks.md)
+    "schedule.s_bound_ends": (0.01, 0.016), "train.stage_switch": 0.15,
+    "train.iters": 4700, "train.num_step_max": 0.02, "train.num_step_min": 1.0 / (4 * 256), "train.num_taps": 4,
     "train.ckpt_every": 500, "train.preview_every": 700, "train.log_every": 25,
     "train.max_side": 512,  # 2 cores visit each pixel of a 12 MP capture about never (Scene.downscaled)
     "train.chunk": 2048,

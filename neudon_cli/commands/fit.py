@@ -20,7 +20,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar=preset_metavar(), show_default="neudonatello", help=preset_help()),
         profile: Optional[ProfileName] = typer.Option(None, "--profile", show_default="paper with CUDA, else cpu",
                                               help="paper (GPU) or cpu"),
-        iters: Optional[int] = typer.Option(None, "--iters", "-n", show_default="the profile's (cpu 3500, paper 300000)", help="iterations (schedules scale with it); with "
+        iters: Optional[int] = typer.Option(None, "--iters", "-n", show_default="the profile's (cpu 4700, paper 300000)", help="iterations (schedules scale with it); with "
                                             "--resume alone: lengthen the run, a finished one too"),
         set_: List[str] = typer.Option([], "--set", show_default='none', help="config override key=value, repeatable (e.g. loss.nll=0.02)"),
         resume: bool = typer.Option(False, "--resume", help="continue the run in --out exactly where it stopped"),

@@ -39,7 +39,7 @@ def test_stage_switch_changes_exactly_what_method_lists():
     assert s1.nll == 0.01 and s2.nll == 0.0 and s1.bias and not s2.bias
     assert s2.smooth == 0.005 and s2.lipschitz == 1e-5 and s1.smooth == s1.lipschitz == 0
     assert not s1.adaptive and s2.adaptive and s2.uncertainty_frozen
-    assert switch_step(cfg) == 50
+    assert switch_step(cfg) == 15  # the cpu profile's stage 1: 15 % of the run
     early = resolve_config("neudonatello", "cpu", 100, ["loss.smooth_stage1=0.05"])  # ours, off by default
     assert stage_settings(early, 1).smooth == 0.05 and stage_settings(early, 2).smooth == 0.005
 
@@ -268,11 +268,13 @@ def test_bias_near_skip_leaves_out_rays_whose_peak_is_at_the_near_bound(tiny_sce
     """A skip longer than every ray leaves no ray for the term; none keeps it on every masked ray."""
     logged = {}
     for skip in (0.0, 100.0):
-        tr = Trainer(Scene.load(tiny_scene), tiny(iters=10, extra=[f"loss.bias_near_skip={skip}"]), torch.device("cpu"))
+        tr = Trainer(Scene.load(tiny_scene), tiny(iters=10, extra=[f"loss.bias_near_skip={skip}", "train.stage_switch=0.5"]),
+                     torch.device("cpu"))
         tr.step_i = 2  # stage 1, the bias term's stage
         logged[skip] = tr.step()
     assert "bias" in logged[0.0] and "bias" not in logged[100.0]
-    tr = Trainer(Scene.load(tiny_scene), tiny(iters=10, extra=["loss.bias_textured=true"]), torch.device("cpu"))
+    tr = Trainer(Scene.load(tiny_scene), tiny(iters=10, extra=["loss.bias_textured=true", "train.stage_switch=0.5"]),
+                 torch.device("cpu"))
     tr.step_i = 2
     batch = tr.data.sample(64)
     assert "plain" in batch and batch["plain"].dtype == torch.bool  # the pixels the term leaves out

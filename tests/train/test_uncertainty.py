@@ -51,7 +51,7 @@ def test_learned_global_scale_has_no_bound():
 
 
 def test_phi_s_gets_gradient_and_samples_sit_below_the_bound(tiny_scene):
-    cfg = resolve_config("neudonatello", "cpu", 100, TINY)
+    cfg = resolve_config("neudonatello", "cpu", 200, TINY)  # a stage 1 of 30 steps: infinite at its first
     tr = Trainer(Scene.load(tiny_scene), cfg, torch.device("cpu"))
     rec = tr.step()
     g = tr.fields.scale.lin.weight.grad
@@ -230,7 +230,7 @@ def test_bench_uncertainty_on_a_tiny_meshed_run(tiny_scene, tmp_path):
     from neudon_core.train import fit
 
     run = tmp_path / "run"
-    fit(tiny_scene, run, resolve_config("neudonatello", "cpu", 16, TINY), show_progress=False)
+    fit(tiny_scene, run, resolve_config("neudonatello", "cpu", 16, TINY + ["train.stage_switch=0.5"]), show_progress=False)
     mesh_run(run, progress=False, res=48)
     rep = run_uncertainty_bench(UncertaintyBenchConfig(run=run, views=1, width=24))
     assert rep["vertices"] > 0 and rep["spearman_var_error"] is not None
