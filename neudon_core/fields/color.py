@@ -1,4 +1,5 @@
-"""Colour network phi_c with Lipschitz-normalised layers (PermutoSDF, supp. eqs. 6-7) and appearance codes."""
+"""Colour network phi_c with Lipschitz-normalised layers (PermutoSDF, supp. eqs. 6-7), appearance codes and
+an optional per-image exposure (ours)."""
 
 from __future__ import annotations
 
@@ -47,9 +48,13 @@ class LipschitzLinear(nn.Module):
 
 class ColorNet(nn.Module):
     def __init__(self, z_dim: int, n_images: int, hidden: int = 256, layers: int = 4, appearance_dim: int = 32,
-                 dir_freq: int = 4):
+                 dir_freq: int = 4, exposure: bool = False):
         super().__init__()
         self.dir_freq = dir_freq
+        # ours: a gain (as its log) and an offset per image and channel on the colour. Unlike a code fed to the
+        # network it cannot paint one view's detail, only the camera's exposure and white balance; at held-out
+        # views and for mesh colours the images' mean is used, as for the code (examples/benchmarks.md)
+        self.exposure = nn.Parameter(torch.zeros(max(n_images, 1), 6)) if exposure else None
         self.appearance = nn.Embedding(max(n_images, 1), appearance_dim) if appearance_dim > 0 else None
         if self.appearance is not None:
             nn.init.normal_(self.appearance.weight, 0.0, 1e-2)
@@ -75,9 +80,18 @@ class ColorNet(nn.Module):
             h = layer(torch.relu(h))
         return torch.sigmoid(h)
 
+    def _expose(self, rgb: torch.Tensor, image_ids: torch.Tensor | None) -> torch.Tensor:
+        """rgb (N, 3) or (N, D, 3) -> gain x rgb + offset of each point's image (the images' mean for None)."""
+        if self.exposure is None:
+            return rgb
+        e = self.exposure.mean(0)[None].expand(rgb.shape[0], -1) if image_ids is None else self.exposure[image_ids]
+        if rgb.dim() == 3:
+            e = e[:, None]
+        return rgb * torch.exp(e[..., :3]) + e[..., 3:]
+
     def forward(self, x, z, normal, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
         """image_ids (N,) long, or None for the mean appearance embedding (evaluation, mesh colours)."""
-        return self._tail(self.layers[0](self._inputs(x, z, normal, view_dir, image_ids)))
+        return self._expose(self._tail(self.layers[0](self._inputs(x, z, normal, view_dir, image_ids))), image_ids)
 
     def forward_draws(self, x, z, normal, normals_n, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
         """Colours for several normals per point: normals_n (N, D, 3) -> (N, D, 3); the rest as in forward.
@@ -91,10 +105,12 @@ class ColorNet(nn.Module):
         i = x.shape[-1] + z.shape[-1]
         dn = normals_n - normal[:, None]
         if h0.device.type not in CHUNKED_DEVICES:  # a GPU is not memory-bound here; chunks would only add launches
-            return self._tail(h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3]))
-        tail = self.layers[1:]
-        return draw_tail(h0, dn, w_hat[:, i : i + 3], [layer.weight_hat() for layer in tail],
-                         [layer.lin.bias for layer in tail])
+            rgb = self._tail(h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3]))
+        else:
+            tail = self.layers[1:]
+            rgb = draw_tail(h0, dn, w_hat[:, i : i + 3], [layer.weight_hat() for layer in tail],
+                            [layer.lin.bias for layer in tail])
+        return self._expose(rgb, image_ids)
 
     def lipschitz_loss(self) -> torch.Tensor:
         """prod_i softplus(kappa_i) (supp. eq. 7)."""

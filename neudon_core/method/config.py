@@ -44,6 +44,7 @@ class ModelConfig:
     color_hidden: int = 256
     color_layers: int = 4
     appearance_dim: int = 32
+    exposure: bool = False  # ours: a gain and an offset per image and channel on the colour (fields/color.py)
     dir_freq: int = 4
     scale_conditioning: str = "position+direction+uncertainty"
     scale_floor: float = 1e-4

@@ -117,6 +117,29 @@ def test_lipschitz_rows_bounded_and_loss_is_product():
     assert out.shape == (5, 3) and torch.all((out > 0) & (out < 1))
 
 
+def test_exposure_is_a_gain_and_offset_per_image_and_the_mean_at_held_out_views():
+    torch.manual_seed(0)
+    plain = ColorNet(z_dim=4, n_images=3, hidden=8, layers=2, appearance_dim=0, dir_freq=1)
+    net = ColorNet(z_dim=4, n_images=3, hidden=8, layers=2, appearance_dim=0, dir_freq=1, exposure=True)
+    net.load_state_dict({**plain.state_dict(), "exposure": torch.zeros(3, 6)})
+    x, z, n, d = torch.randn(6, 3), torch.randn(6, 4), torch.randn(6, 3), torch.randn(6, 3)
+    ids = torch.tensor([0, 1, 2, 0, 1, 2])
+    assert torch.allclose(net(x, z, n, d, ids), plain(x, z, n, d, ids))  # starts as the identity
+    with torch.no_grad():
+        net.exposure.copy_(torch.tensor([[0.1, 0.0, -0.2, 0.0, 0.05, 0.0], [0.0] * 6, [-0.1, 0.3, 0.0, 0.02, 0.0, -0.1]]))
+    base = plain(x, z, n, d, ids)
+    e = net.exposure[ids]
+    assert torch.allclose(net(x, z, n, d, ids), base * torch.exp(e[:, :3]) + e[:, 3:], atol=1e-6)
+    m = net.exposure.mean(0)
+    assert torch.allclose(net(x, z, n, d, None), plain(x, z, n, d, None) * torch.exp(m[:3]) + m[3:], atol=1e-6)
+    draws = torch.nn.functional.normalize(torch.randn(6, 4, 3), dim=-1)  # the Monte Carlo colours get it too
+    per_draw = net.forward_draws(x, z, n, draws, d, ids)
+    one = torch.stack([net(x, z, draws[:, k], d, ids) for k in range(4)], 1)
+    assert torch.allclose(per_draw, one, atol=1e-5)
+    net(x, z, n, d, ids).sum().backward()
+    assert net.exposure.grad[:, :3].abs().sum() > 0 and net.exposure.grad[:, 3:].abs().sum() > 0
+
+
 @pytest.mark.parametrize("cond,dim", [("position", 8), ("position+direction", 8 + 3 + 12),
                                       ("position+direction+uncertainty", 8 + 3 + 12 + 1)])
 def test_scale_conditioning_inputs(cond, dim):
