@@ -22,3 +22,4 @@ FormatName = Literal["colmap", "transforms", "nerfstudio", "instant-ngp", "blend
 KindName = Literal["object", "indoor", "outdoor"]
 ProfileName = Literal["paper", "cpu"]
 BgModelName = Literal["none", "constant", "nerf++"]
+AppearanceName = Literal["codes", "none"]

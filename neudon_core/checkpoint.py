@@ -57,6 +57,8 @@ def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str,
 
 def check_same_config(path: Path, ck: dict[str, Any], cfg: Config) -> None:
     saved = Config.from_dict(json.loads(ck["config"]))
+    if saved.model.appearance == "auto":  # saved before the choice was resolved: such runs had the codes
+        saved.model.appearance = "codes"
     diff = {k: v for k, v in config_diff(saved, cfg).items() if k not in RESUME_FREE}
     if saved.preset != cfg.preset:
         diff["preset"] = (saved.preset, cfg.preset)

@@ -99,6 +99,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                           f"{c.train.iters} iterations from step {step}, {c.train.rays} rays, {dev}", highlight=False)
             console.print(f"images {info['images']}; background [cyan]{c.render.background}[/]: {info['background']}",
                           highlight=False)
+            if "appearance" in info:
+                console.print(f"appearance: {info['appearance']}", highlight=False)
             if "masks" in info:
                 console.print(f"masks: {info['masks']}", highlight=False)
             if info.get("extended"):

@@ -9,7 +9,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from neudon_cli.helptext import BgModelName, FormatName, KindName
+from neudon_cli.helptext import AppearanceName, BgModelName, FormatName, KindName
 from neudon_core.progress import results
 
 
@@ -35,6 +35,8 @@ def _summary(scene, rep=None) -> Table:
         t.add_row("depth maps", f"{nd} (priors for fit --priors depth)")
     if scene.background is not None:
         t.add_row("background model", scene.background)
+    if scene.appearance is not None:
+        t.add_row("appearance", "a code per image" if scene.appearance == "codes" else "one for all images")
     c = scene.frames[0].camera
     t.add_row("first camera", f"{c.width}x{c.height}, f {c.fx:.1f} px")
     nz = scene.normalization
@@ -118,12 +120,16 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                                    "holding anything else is never written into)."),
         bg_model: Optional[BgModelName] = typer.Option(None, "--bg-model", show_default="fit decides from the scene",
                                                help="Record the background model for fit."),
+        appearance: Optional[AppearanceName] = typer.Option(None, "--appearance", show_default="the reader's (DTU: none)",
+                                                            help="Record for fit: a learned appearance code per image "
+                                                            "(exposure, lighting changes; the paper) or none (one "
+                                                            "fixed lighting)."),
     ) -> None:
         """Make a scene folder (images/, masks/, scene.json) from photos or from an existing dataset."""
         from neudon_core.scene.formats import ReaderOptions, read_scene
 
         from neudon_core.errors import ConfigError
-        from neudon_core.scene.model import BACKGROUND_MODELS
+        from neudon_core.scene.model import APPEARANCE_MODELS, BACKGROUND_MODELS
 
         if not 0.0 <= min_registered <= 1.0:  # NaN fails too
             raise ConfigError(f"--min-registered must be a share in [0, 1], got {min_registered}")
@@ -131,6 +137,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             raise ConfigError(f"--radius must be in [1e-6, 1e6] world units, got {radius:g}")
         if bg_model is not None and bg_model not in BACKGROUND_MODELS:
             raise ConfigError(f"--bg-model must be one of {', '.join(BACKGROUND_MODELS)}, got {bg_model!r}")
+        if appearance is not None and appearance not in APPEARANCE_MODELS:
+            raise ConfigError(f"--appearance must be one of {', '.join(APPEARANCE_MODELS)}, got {appearance!r}")
         c3 = _triple(center, "--center")
         if bbox is not None:  # an axis-aligned box: its centre, and the radius that holds it for the scene's kind
             if c3 is not None or radius is not None:
@@ -147,7 +155,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             half = (hi - lo) / 2
             radius = float(half.max() if kind == "indoor" else np.linalg.norm(half))  # box side / enclosing sphere
         opts = ReaderOptions(kind=kind, test_every=test_every, background=background, images=images,
-                             masks=not no_masks, bg_model=bg_model, center=c3, radius=radius)
+                             masks=not no_masks, bg_model=bg_model, appearance=appearance,
+                             center=c3, radius=radius)
         if from_ is not None:
             scene = read_scene(from_, path, output, opts, force=force)
             results.print(_summary(scene))

@@ -52,8 +52,8 @@ class FieldSet(nn.Module):
         self.unc_grid = (make_grid(spec, g.impl).requires_grad_(False)
                          if m.uncertainty and m.unc_features == "frozen" else None)
         self.register_buffer("unc_frozen", torch.zeros((), dtype=torch.bool))
-        self.color = ColorNet(m.z_dim, n_images, m.color_hidden, m.color_layers, m.appearance_dim, m.dir_freq,
-                              m.exposure)
+        codes = 0 if m.appearance == "none" else m.appearance_dim  # auto unresolved (old runs): codes
+        self.color = ColorNet(m.z_dim, n_images, m.color_hidden, m.color_layers, codes, m.dir_freq, m.exposure)
         s0 = cfg.schedule.s_start
         self.scale = ScaleNet(m.z_dim, m.scale_conditioning, init=s0, floor=m.scale_floor)
         bg = cfg.render.background

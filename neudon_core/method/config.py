@@ -43,6 +43,7 @@ class ModelConfig:
     var_bound: float = 3.0  # beta_f <= var_bound x the current scale cap (fields.fieldset.variance_cap); 0: off
     color_hidden: int = 256
     color_layers: int = 4
+    appearance: str = "auto"  # codes (per image, the paper) | none | auto: as scene.json records, else codes
     appearance_dim: int = 32
     exposure: bool = False  # ours: a gain and an offset per image and channel on the colour (fields/color.py)
     dir_freq: int = 4
@@ -362,6 +363,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.points_from must be scene (its sparse points) or lines (points on the photos' 3D lines)")
     if cfg.loss.manhattan_form not in ("angle", "cos"):
         raise ConfigError("loss.manhattan_form must be angle (|n - a|) or cos (1 - |n . a|)")
+    if cfg.model.appearance not in ("auto", "codes", "none"):
+        raise ConfigError("model.appearance must be auto (as the scene records), codes (per image) or none")
     if cfg.render.indoor_far not in ("black", "last"):
         raise ConfigError("render.indoor_far must be black or last (the last sample's colour: a closed room)")
     if cfg.model.indoor_init not in ("sphere", "box"):

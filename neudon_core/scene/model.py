@@ -28,6 +28,7 @@ MAX_WORLD = 1e9  # |camera position| in world units beyond which a pose is a uni
 MAX_NORMALIZED = 1e4  # the same in normalised units (the region of interest is the unit sphere)
 FOCAL_RANGE = (1e-2, 1e3)  # focal length / longest image side: fields of view from ~179 deg to ~0.06 deg
 BACKGROUND_MODELS = ("none", "constant", "nerf++")  # what `fit` puts behind the surface (train.backgrounds)
+APPEARANCE_MODELS = ("codes", "none")  # per-image appearance codes, or one appearance (train.appearance)
 
 
 @dataclass
@@ -153,6 +154,7 @@ class Scene:
     gt_mesh: str | None = None  # relative path, world frame
     source: dict[str, Any] = field(default_factory=dict)  # where it came from (reader, paths, extras)
     background: str | None = None  # a background model chosen at prepare time; None: fit decides
+    appearance: str | None = None  # codes | none, chosen at prepare time (fixed lighting: none); None: codes
     downscale: int = 1  # images are read at 1/downscale of their stored size (never saved: a view of the scene)
     points: str | None = None  # relative path of the sparse points (float64 .npy, world units) prepare kept
 
@@ -260,7 +262,7 @@ class Scene:
             frames.append(Frame(file=f.file, camera=cam, mask=f.mask, split=f.split, depth=f.depth))
         return Scene(root=self.root, frames=frames, kind=self.kind, normalization=self.normalization,
                      gt_mesh=self.gt_mesh, source=self.source, background=self.background,
-                     downscale=self.downscale * factor, points=self.points)
+                     appearance=self.appearance, downscale=self.downscale * factor, points=self.points)
 
     def has_masks(self, split: str = "train") -> bool:
         idx = self.split_indices(split)
@@ -279,6 +281,7 @@ class Scene:
             "gt_mesh": self.gt_mesh,
             "source": self.source,
             **({"background": self.background} if self.background is not None else {}),
+            **({"appearance": self.appearance} if self.appearance is not None else {}),
             **({"points": self.points} if self.points is not None else {}),
             "frames": [f.to_dict() for f in self.frames],
         }
@@ -312,6 +315,7 @@ class Scene:
                 gt_mesh=d.get("gt_mesh"),
                 source=d.get("source", {}),
                 background=d.get("background"),
+                appearance=d.get("appearance"),
                 points=d.get("points"),
             )
         except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as e:
@@ -342,6 +346,8 @@ def validate(scene: Scene, check_files: bool = True) -> None:
         raise InputError(f"{sj}: the scene has no images")
     if scene.background is not None and scene.background not in BACKGROUND_MODELS:
         raise InputError(f"{sj}: unknown background {scene.background!r} (expected one of {', '.join(BACKGROUND_MODELS)})")
+    if scene.appearance is not None and scene.appearance not in APPEARANCE_MODELS:
+        raise InputError(f"{sj}: unknown appearance {scene.appearance!r} (expected one of {', '.join(APPEARANCE_MODELS)})")
     for key in ("gt_mesh", "points"):
         if getattr(scene, key) is not None and not isinstance(getattr(scene, key), str):
             raise InputError(f"{sj}: \"{key}\" must be a file name inside the scene folder")

@@ -25,6 +25,7 @@ from ..render.renderer import RenderOutput, RenderState, render_rays
 from ..scene.model import Scene
 from . import losses as L
 from ..method import schedules as S
+from .appearance import describe as describe_appearance, resolve_appearance
 from .backgrounds import resolve_background
 from .health import HealthCheck
 from .manhattan import manhattan_prior
@@ -74,6 +75,7 @@ class Trainer:
         scene = scene.downscaled(downscale_factor(cfg, scene))
         self.scene, self.cfg, self.device = scene, cfg, device
         self.background_reason = resolve_background(cfg, scene)
+        self.appearance_reason = resolve_appearance(cfg, scene) or "as in the run's config"
         torch.manual_seed(cfg.train.seed)
         self.priors = check_priors(cfg, scene)
         self.data = RaySource(scene, device, depth="depth" in self.priors, normal="normal" in self.priors,
@@ -596,6 +598,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
         _check_no_other_run(run_dir, Path(scene.root))
     bg_reason = resolve_background(cfg, scene)  # before the config check: a saved run's config is resolved
+    app_reason = resolve_appearance(cfg, scene)
     extended = None
     if resume:
         ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
@@ -605,6 +608,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             cfg = extended_config(cfg, int(ck["step"]), int(extend_to))
     trainer = Trainer(scene, cfg, dev)
     trainer.background_reason = bg_reason or "as in the run's config"
+    trainer.appearance_reason = app_reason or "as in the run's config"
     if ck is None:
         trainer.initialise_shape()
     if ck is not None:
@@ -638,7 +642,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         c0, c1 = scene.frames[0].camera, trainer.scene.frames[0].camera
         images = f"{c0.width}x{c0.height}" + (f" -> {c1.width}x{c1.height} (downscale {trainer.scene.downscale})"
                                              if trainer.scene.downscale > 1 else "")
-        info = {"background": trainer.background_reason, "images": images, "priors": list(trainer.priors)}
+        info = {"background": trainer.background_reason, "images": images, "priors": list(trainer.priors),
+                "appearance": f"{describe_appearance(cfg)} ({trainer.appearance_reason})"}
         if not tensorboard:
             info["monitor"] = "TensorBoard off (--no-tensorboard)"
         if extended is not None:

@@ -94,13 +94,13 @@ def test_cli_choices_match_the_core_and_are_listed_in_help(tmp_path):
     from typing import get_args
 
     from neudon_cli import helptext as H
-    from neudon_core.scene.model import BACKGROUND_MODELS, KINDS
+    from neudon_core.scene.model import APPEARANCE_MODELS, BACKGROUND_MODELS, KINDS
     from neudon_core.scene.formats import READERS
     from neudon_core.method.config import PROFILES
 
     assert set(get_args(H.FormatName)) == set(READERS)
     assert get_args(H.KindName) == KINDS and get_args(H.ProfileName) == PROFILES
-    assert get_args(H.BgModelName) == BACKGROUND_MODELS
+    assert get_args(H.BgModelName) == BACKGROUND_MODELS and get_args(H.AppearanceName) == APPEARANCE_MODELS
     r = run_cli("prepare", "--help")
     assert "<object|indoor|outdoor>" in r.stdout and "<incremental|global>" in r.stdout
     r = run_cli("prepare", str(tmp_path), "-o", str(tmp_path / "s"), "--kind", "kitchen")

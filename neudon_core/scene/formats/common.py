@@ -36,6 +36,7 @@ class ReaderOptions:
     images: Path | None = None  # image folder when it is not where the format expects it
     masks: bool = True  # False: drop the source's masks (alpha stays composited), train as an unmasked capture
     bg_model: str | None = None  # background model recorded in scene.json for `fit` (none | constant | nerf++)
+    appearance: str | None = None  # appearance model recorded for `fit` (codes | none); None: the reader's
     center: tuple | None = None  # the region of interest's centre in world units (None: estimated)
     radius: float | None = None  # its radius (objects: the unit sphere; indoor: the half side of the box)
 
@@ -198,8 +199,12 @@ def finish_scene(
     source: dict[str, Any] | None = None,
     gt_mesh: str | None = None,
     splits_fixed: bool = False,
+    appearance: str | None = None,
 ) -> Scene:
-    """Assign splits (unless the source set them), normalise, validate and write scene.json atomically."""
+    """Assign splits (unless the source set them), normalise, validate and write scene.json atomically.
+
+    `appearance`: the reader's choice where it knows the capture's lighting (DTU: one fixed lighting, so
+    none); `--appearance` at prepare (opts) wins."""
     if not splits_fixed:
         for f, s in zip(frames, assign_splits(len(frames), opts.test_every)):
             f.split = s
@@ -231,7 +236,7 @@ def finish_scene(
             points_rel = POINTS_FILE
             write_npy(Path(out) / points_rel, np.asarray(points, dtype=np.float64).reshape(-1, 3))
     scene = Scene(root=Path(out), frames=frames, kind=kind, normalization=normalization, gt_mesh=gt_mesh, source=src,
-                  background=opts.bg_model, points=points_rel)
+                  background=opts.bg_model, appearance=opts.appearance or appearance, points=points_rel)
     scene.save()
     return scene
 

@@ -120,4 +120,7 @@ def read_dtu(path: Path, out: Path, opts: ReaderOptions | None = None) -> Scene:
         if z[0] <= 0:
             raise InputError(f"{npz}: world_mat_{i} puts the scene centre behind the camera")
     src = {"reader": "dtu", "path": str(path.resolve()), "cameras": npz.name}
-    return finish_scene(out, frames, opts.scene_kind("object"), opts, normalization=norm, source=src)
+    # One fixed lighting for every image of a scan (the lab's lights, one setting): per-image appearance codes
+    # have nothing to model, and held-out views render with their mean (examples/benchmarks.md, 2026-12-21).
+    return finish_scene(out, frames, opts.scene_kind("object"), opts, normalization=norm, source=src,
+                        appearance="none")

@@ -1,0 +1,31 @@
+"""Whether a run gets per-image appearance codes, from what the scene records about its lighting.
+
+The paper gives every image a learned appearance code (NeRF-W) for exposure and lighting changes between
+photos. A capture under one fixed lighting (DTU's lab) has none to model; the codes then soak up each
+image's residual and a held-out view, which has no code of its own, renders with their mean: dtu_scan24
+lost 0.76 dB inside the masks with them (examples/benchmarks.md). `prepare` records `appearance` in
+scene.json where the reader knows the lighting (or `--appearance` says); `--set model.appearance=` wins.
+"""
+
+from __future__ import annotations
+
+from ..scene.model import Scene
+
+
+def resolve_appearance(cfg, scene: Scene) -> str:
+    """Replace `model.appearance = auto` by this scene's choice (in place); -> the reason, "" when the config
+    was already resolved (a saved run's, or set by the user)."""
+    if cfg.model.appearance != "auto":
+        return ""
+    if scene.appearance is not None:
+        cfg.model.appearance = scene.appearance
+        return "recorded in scene.json"
+    cfg.model.appearance = "codes"
+    return "per image (the paper's)"
+
+
+def describe(cfg) -> str:
+    m = cfg.model
+    if m.appearance == "none" or m.appearance_dim == 0:
+        return "one for all images" + (" + a gain and offset per image" if m.exposure else "")
+    return f"a {m.appearance_dim}-d code per image" + (" + a gain and offset per image" if m.exposure else "")
