@@ -21,11 +21,11 @@ def resolve_appearance(cfg, scene: Scene) -> str:
         cfg.model.appearance = scene.appearance
         return "recorded in scene.json"
     cfg.model.appearance = "codes"
-    return "per image (the paper's)"
+    return "the paper's; scene.json records no choice"
 
 
 def describe(cfg) -> str:
     m = cfg.model
     if m.appearance == "none" or m.appearance_dim == 0:
         return "one for all images" + (" + a gain and offset per image" if m.exposure else "")
-    return f"a {m.appearance_dim}-d code per image" + (" + a gain and offset per image" if m.exposure else "")
+    return f"a learned code per image ({m.appearance_dim}-d)" + (" + a gain and offset per image" if m.exposure else "")
