@@ -65,6 +65,18 @@ def write_images(folder: Path, n: int, w: int = 48, h: int = 32, ext: str = ".pn
     return paths
 
 
+def write_dtu_scan(root: Path, n: int = 4, w: int = 48, h: int = 32, f: float = 40.0, **world_mats) -> Path:
+    """A DTU/NeuS scan folder (image/, cameras_sphere.npz) of random images on a ring; `world_mat_i=` replaces one."""
+    write_images(root / "image", n, w, h)  # sorted by name, as the reader lists them
+    cams = {}
+    for i, c2w in enumerate(ring_cameras(n)):
+        P = np.eye(4)
+        P[:3, :4] = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]]) @ np.linalg.inv(c2w)[:3, :4]
+        cams[f"world_mat_{i}"] = P
+    np.savez(root / "cameras_sphere.npz", **{**cams, **world_mats})
+    return root
+
+
 def run_cli(args: list[str], monkeypatch, capsys, stdout: bool = False) -> tuple[int, str]:
     """Run `neudon ARGS` in-process; returns (exit code, stderr), or (exit code, stdout) for result tables."""
     from neudon_cli.app import main

@@ -22,6 +22,7 @@ PROFILES = profile_names()  # the built-in ones; registry.PROFILES / PRESETS hol
 PRESETS = preset_names()
 
 BACKGROUNDS = ("auto", "none", "constant", "nerf++")
+APPEARANCES = ("auto", "codes", "none")  # auto: as scene.json records (train.appearance), else codes
 # keys older runs' config.json may hold; they no longer do anything (read, then dropped)
 RETIRED_KEYS = ("schedule.s_end", "schedule.s_anneal_frac")
 PRIORS = ("depth", "normal")  # what `fit --priors` can read from a scene (loss.depth / loss.normal)
@@ -363,7 +364,7 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("loss.points_from must be scene (its sparse points) or lines (points on the photos' 3D lines)")
     if cfg.loss.manhattan_form not in ("angle", "cos"):
         raise ConfigError("loss.manhattan_form must be angle (|n - a|) or cos (1 - |n . a|)")
-    if cfg.model.appearance not in ("auto", "codes", "none"):
+    if cfg.model.appearance not in APPEARANCES:
         raise ConfigError("model.appearance must be auto (as the scene records), codes (per image) or none")
     if cfg.render.indoor_far not in ("black", "last"):
         raise ConfigError("render.indoor_far must be black or last (the last sample's colour: a closed room)")

@@ -26,6 +26,6 @@ def resolve_appearance(cfg, scene: Scene) -> str:
 
 def describe(cfg) -> str:
     m = cfg.model
-    if m.appearance == "none" or m.appearance_dim == 0:
-        return "one for all images" + (" + a gain and offset per image" if m.exposure else "")
-    return f"a learned code per image ({m.appearance_dim}-d)" + (" + a gain and offset per image" if m.exposure else "")
+    codes = "one for all images" if m.appearance == "none" or m.appearance_dim == 0 else \
+        f"a learned code per image ({m.appearance_dim}-d)"
+    return codes + (" + a gain and offset per image" if m.exposure else "")

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from neudon_core.scene.conventions import opencv_to_opengl
-from helpers import ring_cameras, run_cli
+from helpers import ring_cameras, run_cli, write_dtu_scan
 
 W, H, F = 48, 32, 40.0
 
@@ -263,18 +263,7 @@ def test_colmap_counts_beyond_the_file_are_refused_before_pycolmap(tmp_path, mon
     (np.array([["a"] * 4] * 4), "not numeric"),
 ])
 def test_dtu_bad_world_mat_is_one_line_and_writes_nothing(tmp_path, monkeypatch, capsys, bad, needle):
-    scan = tmp_path / "scan"
-    (scan / "image").mkdir(parents=True)
-    rng = np.random.default_rng(0)
-    cams = {}
-    for i, c2w in enumerate(ring_cameras(4)):
-        cv2.imwrite(str(scan / "image" / f"{i:06d}.png"), rng.integers(0, 255, (H, W, 3), dtype=np.uint8))
-        K = np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1]])
-        P = np.eye(4)
-        P[:3, :4] = K @ np.linalg.inv(c2w)[:3, :4]
-        cams[f"world_mat_{i}"] = P
-    cams["world_mat_2"] = bad
-    np.savez(scan / "cameras_sphere.npz", **cams)
+    scan = write_dtu_scan(tmp_path / "scan", 4, W, H, F, world_mat_2=bad)
     msg = one_line(run_cli(["prepare", "--from", "dtu", scan, "-o", tmp_path / "s"], monkeypatch, capsys))
     assert "cameras_sphere.npz" in msg and "world_mat_2" in msg and needle in msg
     assert not (tmp_path / "s").exists() and [p.name for p in tmp_path.iterdir()] == ["scan"]

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
+import shutil
 
-import cv2
-import numpy as np
 import pytest
 import torch
 
-from helpers import TINY, ring_cameras
+from helpers import TINY, write_dtu_scan
 from neudon_core.errors import InputError
 from neudon_core.scene import Scene
 from neudon_core.train import resolve_config
@@ -21,8 +20,6 @@ def _copy_with(tiny_scene, tmp_path, appearance):
     d.pop("appearance", None)
     if appearance is not None:
         d["appearance"] = appearance
-    import shutil
-
     out = tmp_path / f"s-{appearance}"
     shutil.copytree(tiny_scene, out)
     (out / "scene.json").write_text(json.dumps(d))
@@ -50,23 +47,10 @@ def test_an_unknown_recorded_appearance_is_named(tiny_scene, tmp_path):
         Scene.load(_copy_with(tiny_scene, tmp_path, "sometimes"))
 
 
-def _scan(root, n=4, w=48, h=32, f=40.0):
-    (root / "image").mkdir(parents=True)
-    rng = np.random.default_rng(0)
-    cams = {}
-    for i, c2w in enumerate(ring_cameras(n)):
-        cv2.imwrite(str(root / "image" / f"{i:06d}.png"), rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
-        P = np.eye(4)
-        P[:3, :4] = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]]) @ np.linalg.inv(c2w)[:3, :4]
-        cams[f"world_mat_{i}"] = P
-    np.savez(root / "cameras_sphere.npz", **cams)
-    return root
-
-
 def test_dtu_records_one_lighting_and_prepare_can_say_otherwise(tmp_path):
     from neudon_core.scene.formats import ReaderOptions, read_scene
 
-    scan = _scan(tmp_path / "scan")
+    scan = write_dtu_scan(tmp_path / "scan")
     assert read_scene("dtu", scan, tmp_path / "a").appearance == "none"
     assert Scene.load(tmp_path / "a").appearance == "none"
     assert read_scene("dtu", scan, tmp_path / "b", ReaderOptions(appearance="codes")).appearance == "codes"
