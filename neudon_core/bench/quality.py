@@ -189,21 +189,44 @@ def _rescore_world(cfg: QualityBenchConfig, e: Entry, doc: dict[str, Any], scene
     return doc
 
 
-def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
-    """The finished entry from OUT/results when it was made with exactly these settings, else None."""
-    cache = Path(cfg.out) / "results" / f"{e.key}.json"
-    if not cache.is_file():
-        return None
+def _read_result(path: Path) -> dict[str, Any] | None:
     try:
-        doc = json.loads(cache.read_text())
-    except json.JSONDecodeError:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
         return None
+    return doc if isinstance(doc, dict) else None
+
+
+def _unnamed(sig: dict[str, Any]) -> dict[str, Any]:
+    """A signature without the preset's name: two names of one config train the same."""
+    tc = {k: v for k, v in (sig.get("train_config") or {}).items() if k != "preset"}
+    return {**sig, "train_config": tc}
+
+
+def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
+    """The finished entry from OUT/results when it was made with exactly these settings, else None.
+
+    A preset that resolves to the same training config as a finished entry of the same scene (`position`
+    is `na`'s config) reuses that fit, marked `same_as`: fitting it again would only measure seed noise.
+    """
     from .signature import same_signature
 
-    if not same_signature(doc.get("signature"), _signature(cfg, entry_config(cfg, e)), "train_config"):
-        return None
-    doc["cached"] = True
-    return doc
+    results = Path(cfg.out) / "results"
+    sig = _signature(cfg, entry_config(cfg, e))
+    own = results / f"{e.key}.json"
+    doc = _read_result(own) if own.is_file() else None
+    if doc is not None and same_signature(doc.get("signature"), sig, "train_config"):
+        doc["cached"] = True
+        return doc
+    for other in sorted(results.glob(f"{e.scene}-*.json")) if results.is_dir() else []:
+        if other == own:
+            continue
+        doc = _read_result(other)
+        if doc and doc.get("scene") == e.scene and "metrics" in doc and isinstance(doc.get("signature"), dict) and \
+                same_signature(_unnamed(doc["signature"]), _unnamed(sig), "train_config"):
+            return {**doc, "key": e.key, "preset": e.preset, "group": e.group, "same_as": doc.get("key"),
+                    "cached": True}
+    return None
 
 
 def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, Any]:
@@ -332,9 +355,12 @@ COLUMNS = (("accuracy", "Acc", 4), ("completeness", "Comp", 4), ("chamfer", "Cha
 
 
 def _preset_label(r: dict[str, Any]) -> str:
-    """A preset that read depth maps is never shown as if it were RGB-only."""
+    """A preset that read depth maps is never shown as if it were RGB-only; a reused fit says whose it is."""
     pri = r.get("priors") or []
-    return r["preset"] + (f" (uses {' and '.join(pri)} priors)" if pri else "")
+    same = r.get("same_as")
+    same_preset = same[len(r["scene"]) + 1:] if isinstance(same, str) and same.startswith(f"{r['scene']}-") else same
+    return (r["preset"] + (f" (uses {' and '.join(pri)} priors)" if pri else "")
+            + (f" (= {same_preset}: the same config)" if same else ""))
 
 
 def _speed(r: dict[str, Any]) -> str:

@@ -64,3 +64,24 @@ def test_bad_seeds_and_realism_are_refused(tmp_path):
         QualityBenchConfig(seeds=0, out=tmp_path).validate()
     with pytest.raises(ConfigError, match="--realism"):
         QualityBenchConfig(realism="grainy", out=tmp_path).validate()
+
+
+def test_a_preset_with_the_same_config_reuses_the_finished_fit(tmp_path):
+    import json
+
+    from neudon_core.bench.quality import _signature, cached_entry, entry_config, plan, table_rows
+
+    cfg = QualityBenchConfig(scenes=("room",), presets=("na", "position", "n"), nmc=(), out=tmp_path)
+    keys = {e.key: e for e in plan(cfg)}
+    assert cached_entry(cfg, keys["room-position"]) is None  # nothing finished yet
+    na = keys["room-na"]
+    (tmp_path / "results").mkdir()
+    doc = {"key": na.key, "scene": "room", "preset": "na", "group": na.group, "metrics": {"f1@0.01": 0.3},
+           "signature": _signature(cfg, entry_config(cfg, na))}
+    (tmp_path / "results" / "room-na.json").write_text(json.dumps(doc))
+    got = cached_entry(cfg, keys["room-position"])
+    assert got is not None and got["same_as"] == "room-na" and got["preset"] == "position"
+    assert got["metrics"] == doc["metrics"]
+    assert cached_entry(cfg, keys["room-n"]) is None  # another config: not reused
+    _, rows, _, _ = table_rows({"entries": [got], "settings": {"nmc": []}})
+    assert rows[0][1] == "position (= na: the same config)"
