@@ -162,6 +162,7 @@ class ScheduleConfig:
     prop_decay_factor: float = 1.0 / 3.0
     s_start: float = 0.1  # s_u's initial value (and a learned global scale's)
     s_bound_ends: tuple = (0.01, 3e-4)  # the scale bound's end value in stage 1 and stage 2 (schedules.s_bound)
+    s_bound_mid: float = 10.0  # the bound at the middle of each stage, as a multiple of that stage's end (> 1)
     s_learned: bool = False  # VolSDF / NeuS: one learnable global scale instead of the schedule
     coarse_to_fine: bool = False  # Neuralangelo level activation
     c2f_levels_start: int = 4
@@ -386,6 +387,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("render.n_mc must be at least 2 (the sample variance needs two draws)")
     if len(cfg.schedule.s_bound_ends) not in (1, 2) or min(cfg.schedule.s_bound_ends, default=0) <= 0:
         raise ConfigError("schedule.s_bound_ends must be one or two positive numbers (stage 1, stage 2)")
+    if not cfg.schedule.s_bound_mid > 1.0:
+        raise ConfigError("schedule.s_bound_mid must be > 1 (the scale bound at the middle of a stage, in ends)")
     if cfg.train.rays <= 0 or cfg.train.iters <= 0:
         raise ConfigError("train.rays and train.iters must be positive")
     for k in ("ckpt_every", "log_every"):

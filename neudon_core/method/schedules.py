@@ -29,17 +29,15 @@ def proposal_lr(cfg, step: int) -> float:
     return cfg.proposal.lr * s.prop_decay_factor ** sum(p >= a for a in s.prop_decay_at)
 
 
-BOUND_SHAPE = math.log(10.0)  # the bound is 10x its end value at the middle of its stage (profiles keep it)
-
-
 def s_bound(cfg, step: int) -> float:
     """Upper bound of the scale, s = min(s_u, bound) (supp., "scale parameter visualisation").
 
     In each stage it falls exponentially from infinity to that stage's end value (stage 1: 0.01, stage 2:
-    3e-4 at the paper profile): bound = end * exp(BOUND_SHAPE * (1/p - 1)), p in (0, 1] the progress through
-    the stage. Why from infinity: a bound that starts at s_u's own initial value caps every sample from the
-    first step, so phi_s gets no gradient and the uncertainty-aware scale is a no-op. Presets with one
-    learned global scale (VolSDF, NeuS, Neuralangelo) have no bound.
+    3e-4 at the paper profile): bound = end * exp(k (1/p - 1)), p in (0, 1] the progress through the stage,
+    k = ln(schedule.s_bound_mid) (10: the bound is 10x its end at the stage's middle). Why from infinity: a
+    bound that starts at s_u's own initial value caps every sample from the first step, so phi_s gets no
+    gradient and the uncertainty-aware scale is a no-op. Presets with one learned global scale (VolSDF, NeuS,
+    Neuralangelo) have no bound.
     """
     if cfg.schedule.s_learned:
         return math.inf
@@ -49,7 +47,7 @@ def s_bound(cfg, step: int) -> float:
     ends = cfg.schedule.s_bound_ends
     start, length, end = (0, sw, ends[0]) if step < sw else (sw, n - sw, ends[-1])
     p = min(max(step - start + 1, 1) / max(length, 1), 1.0)
-    e = BOUND_SHAPE * (1.0 / p - 1.0)
+    e = math.log(cfg.schedule.s_bound_mid) * (1.0 / p - 1.0)
     return math.inf if e > 60.0 else end * math.exp(e)
 
 

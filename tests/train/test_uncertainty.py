@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch import nn
 
+from neudon_core.errors import ConfigError
 from neudon_core.method import schedules as S
 from neudon_core.method.stages import switch_step
 from neudon_core.render.renderer import RenderState, render_rays
@@ -276,3 +277,17 @@ def test_ambiguity_target_is_large_where_the_colour_is_insensitive():
     loss = ambiguity(logv, pred, gt, torch.tensor([1e-4, 10.0]), floor=0.01, cap=1e-2)
     loss.backward()
     assert logv.grad[0] < 0 < logv.grad[1]  # raise the insensitive ray's variance, lower the sensitive one's
+
+
+@pytest.mark.parametrize("mid", [2.0, 10.0])
+def test_scale_bound_mid_sets_the_shape(mid):
+    cfg = resolve_config("neudonatello", "cpu", 1000, [f"schedule.s_bound_mid={mid}"])
+    sw, n = switch_step(cfg), cfg.train.iters
+    half = sw + (n - sw) // 2 - 1  # p = 0.5 in stage 2
+    assert S.s_bound(cfg, half) == pytest.approx(mid * cfg.schedule.s_bound_ends[-1], rel=1e-6)
+    assert S.s_bound(cfg, sw) > 1e6  # still from infinity
+
+
+def test_scale_bound_mid_must_exceed_one():
+    with pytest.raises(ConfigError, match="s_bound_mid"):
+        resolve_config("neudonatello", "cpu", 100, ["schedule.s_bound_mid=1"])
