@@ -18,7 +18,7 @@ from typing import Any
 
 from .. import runs
 from ..atomic import write_json
-from ..errors import ConfigError, NeudonError
+from ..errors import ConfigError, InputError, NeudonError
 from ..progress import console
 
 LADDER = ("baseline", "n", "na", "neudonatello")
@@ -191,11 +191,13 @@ def _rescore_world(cfg: QualityBenchConfig, e: Entry, doc: dict[str, Any], scene
 
 
 def _read_result(path: Path) -> dict[str, Any] | None:
+    """A cached entry, or None when it cannot be read (a broken cache entry only means a refit)."""
+    from ..jsonfile import read_json
+
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        return read_json(path, "bench result")
+    except InputError:
         return None
-    return doc if isinstance(doc, dict) else None
 
 
 def _unnamed(sig: dict[str, Any]) -> dict[str, Any]:
