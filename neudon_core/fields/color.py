@@ -80,11 +80,12 @@ class ColorNet(nn.Module):
             h = layer(torch.relu(h))
         return torch.sigmoid(h)
 
-    def _expose(self, rgb: torch.Tensor, image_ids: torch.Tensor | None) -> torch.Tensor:
+    def _expose(self, rgb: torch.Tensor, image_ids: torch.Tensor | None, frozen: bool = False) -> torch.Tensor:
         """rgb (N, 3) or (N, D, 3) -> gain x rgb + offset of each point's image (the images' mean for None)."""
         if self.exposure is None:
             return rgb
-        e = self.exposure.mean(0)[None].expand(rgb.shape[0], -1) if image_ids is None else self.exposure[image_ids]
+        ex = self.exposure.detach() if frozen else self.exposure
+        e = ex.mean(0)[None].expand(rgb.shape[0], -1) if image_ids is None else ex[image_ids]
         if rgb.dim() == 3:
             e = e[:, None]
         return rgb * torch.exp(e[..., :3]) + e[..., 3:]
@@ -93,24 +94,31 @@ class ColorNet(nn.Module):
         """image_ids (N,) long, or None for the mean appearance embedding (evaluation, mesh colours)."""
         return self._expose(self._tail(self.layers[0](self._inputs(x, z, normal, view_dir, image_ids))), image_ids)
 
-    def forward_draws(self, x, z, normal, normals_n, view_dir, image_ids: torch.Tensor | None) -> torch.Tensor:
+    def forward_draws(self, x, z, normal, normals_n, view_dir, image_ids: torch.Tensor | None,
+                      frozen: bool = False) -> torch.Tensor:
         """Colours for several normals per point: normals_n (N, D, 3) -> (N, D, 3); the rest as in forward.
+        frozen: the network's parameters and the mean-normal inputs get no gradient (only normals_n does).
 
         The first layer is linear in its input, so it runs once at the mean normal and each draw adds only
         W_normal (n_d - n): the same values as D full forwards, with the widest matmul done once; the layers
         after it run in cache-sized chunks (fields/draw_tail.py)."""
+        keep = (lambda t: t.detach()) if frozen else (lambda t: t)
         first = self.layers[0]
-        w_hat = first.weight_hat()
-        h0 = nn.functional.linear(self._inputs(x, z, normal, view_dir, image_ids), w_hat, first.lin.bias)
+        w_hat = keep(first.weight_hat())
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
+            h0 = nn.functional.linear(self._inputs(x, z, normal, view_dir, image_ids), w_hat, first.lin.bias)
         i = x.shape[-1] + z.shape[-1]
-        dn = normals_n - normal[:, None]
+        dn = normals_n - keep(normal)[:, None]
+        tail = self.layers[1:]
         if h0.device.type not in CHUNKED_DEVICES:  # a GPU is not memory-bound here; chunks would only add launches
-            rgb = self._tail(h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3]))
+            h = h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3])
+            for layer in tail:
+                h = nn.functional.linear(torch.relu(h), keep(layer.weight_hat()), keep(layer.lin.bias))
+            rgb = torch.sigmoid(h)
         else:
-            tail = self.layers[1:]
-            rgb = draw_tail(h0, dn, w_hat[:, i : i + 3], [layer.weight_hat() for layer in tail],
-                            [layer.lin.bias for layer in tail])
-        return self._expose(rgb, image_ids)
+            rgb = draw_tail(h0, dn, w_hat[:, i : i + 3], [keep(layer.weight_hat()) for layer in tail],
+                            [keep(layer.lin.bias) for layer in tail])
+        return self._expose(rgb, image_ids, frozen)
 
     def lipschitz_loss(self) -> torch.Tensor:
         """prod_i softplus(kappa_i) (supp. eq. 7)."""

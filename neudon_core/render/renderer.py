@@ -112,7 +112,8 @@ def _beta_grad(fields, x: torch.Tensor, st: RenderState, taps, idx: torch.Tensor
     return stencil_grad(torch.sqrt(vt).reshape(n, t), step)
 
 
-def _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R: int, S: int):
+def _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R: int, S: int,
+                 frozen: bool = False):
     """Per-draw colours c_n = phi_c(z, d, n_n) (R, S, N, 3) where any draw's weight is > MC_WEIGHT_MIN;
     elsewhere every draw keeps the mean colour (its weight bounds what that changes). -> (colours, share of
     the samples that got per-draw colours)."""
@@ -125,7 +126,8 @@ def _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb,
     e = eps.reshape(R * S, N)[idx]
     grad_beta = _beta_grad(fields, x, st, taps, idx)
     n_n = F.normalize(grad[idx, None, :] + e[..., None] * grad_beta[:, None, :], dim=-1)
-    c = fields.color.forward_draws(x[idx], z[idx], normal[idx], n_n, dirs[idx], None if ids is None else ids[idx])
+    c = fields.color.forward_draws(x[idx], z[idx], normal[idx], n_n, dirs[idx], None if ids is None else ids[idx],
+                                   frozen)
     return full.index_put((idx,), c).reshape(R, S, N, 3), idx.numel() / (R * S)
 
 
@@ -218,14 +220,19 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
         out.var_raw_mean = var_raw.detach().mean()
     # ---- Monte Carlo uncertainty (sec. 3.2) ------------------------------------------------------
     if st.mc and var is not None:
+        # loss.nll_to=variance (ours): the draws see the mean field as constants, so the NLL trains phi_u only
+        frozen = cfg.loss.nll_to == "variance"
+        keep = (lambda t: t.detach()) if frozen else (lambda t: t)
         eps = torch.randn(R, S, st.n_mc, device=o.device, dtype=fR.dtype)
-        fn = mc_sdf_draws(fR, var.reshape(R, S), st.n_mc, eps)
-        alpha_n = alpha_for(st.density, fn, fprime[..., None], delta[..., None], sR[..., None], st.fprime_min)
+        fn = mc_sdf_draws(keep(fR), var.reshape(R, S), st.n_mc, eps)
+        alpha_n = alpha_for(st.density, fn, keep(fprime)[..., None], delta[..., None], keep(sR)[..., None],
+                            st.fprime_min)
         w_n, t_n = weights_from_alpha(alpha_n.transpose(1, 2))  # (R, N, S), (R, N)
-        rgb_n = rgbR
+        rgb_n = keep(rgbR)
         if per_draw:
-            rgb_n, out.mc_share = _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb, R, S)
-        out.rgb_var = draw_colors_variance(w_n, t_n, rgb_n, bg)
+            rgb_n, out.mc_share = _draw_colors(fields, x, keep(z), normal, keep(grad), st, taps, dirs, ids, eps,
+                                               w_n, keep(rgb), R, S, frozen)
+        out.rgb_var = draw_colors_variance(w_n, t_n, rgb_n, None if bg is None else keep(bg))
         if cfg.loss.ambiguity > 0:
             out.colour_sensitivity, out.ray_log_var = colour_sensitivity(fR, fprime, delta, sR, rgbR, bg, st,
                                                                          w.detach(), var.reshape(R, S))

@@ -74,7 +74,7 @@ class _ShadedAlbedo(nn.Module):
         shade = (0.5 + 0.5 * (normal @ self.light)).clamp(0, 1)
         return 0.7 * shade[:, None].expand(-1, 3)
 
-    def forward_draws(self, x, z, normal, normals_n, view_dir, ids):
+    def forward_draws(self, x, z, normal, normals_n, view_dir, ids, frozen=False):
         shade = (0.5 + 0.5 * (normals_n @ self.light)).clamp(0, 1)
         return 0.7 * shade[..., None].expand(*normals_n.shape[:2], 3)
 
@@ -148,6 +148,38 @@ def test_colour_draws_equal_full_forwards():
     got = net.forward_draws(x, z, n0, nd, d, ids)
     want = torch.stack([net(x, z, nd[:, j], d, ids) for j in range(4)], 1)
     torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(net.forward_draws(x, z, n0, nd, d, ids, frozen=True), want, atol=1e-6, rtol=1e-5)
+
+
+def _colour_variance_grads(nll_to: str) -> dict[str, bool]:
+    """Which modules beta_C^2 (what the NLL reads from the draws) sends gradient to, in stage 1."""
+    from neudon_core.fields.fieldset import FieldSet
+
+    cfg = resolve_config("neudonatello", "cpu", 100, TINY + ["proposal.enabled=false", "proposal.n_final=64",
+                                                            f"loss.nll_to={nll_to}"])
+    torch.manual_seed(0)
+    fields = FieldSet(cfg, 1, "object")
+    o = torch.tensor([[0.0, 0.0, -2.0]]) + 0.1 * torch.randn(32, 3)
+    d = torch.nn.functional.normalize(torch.tensor([[0.0, 0.0, 1.0]]) + 0.1 * torch.randn(32, 3), dim=-1)
+    st = RenderState(mc=True, training=True, num_step_min=1e-3, num_taps=4, n_mc=8)  # the bound: infinite
+    out = render_rays(fields, o, d, torch.full((32,), 0.5), torch.full((32,), 3.5), None, st, cfg)
+    out.rgb_var.sum().backward()
+    got = {}
+    for name in ("geometry", "color", "scale", "uncertainty"):
+        grads = [p.grad for p in getattr(fields, name).parameters() if p.grad is not None]
+        got[name] = any(float(g.abs().sum()) > 0 for g in grads)
+    return got
+
+
+def test_nll_reaches_the_mean_field_in_the_paper_and_only_phi_u_with_nll_to_variance():
+    assert _colour_variance_grads("all") == {"geometry": True, "color": True, "scale": True, "uncertainty": True}
+    assert _colour_variance_grads("variance") == {"geometry": False, "color": False, "scale": False,
+                                                  "uncertainty": True}
+
+
+def test_nll_to_is_validated():
+    with pytest.raises(ConfigError, match="nll_to"):
+        resolve_config("neudonatello", "cpu", 100, ["loss.nll_to=geometry"])
 
 
 # ---- stage 2 freezes phi_u and the features it reads ------------------------------------------------------
