@@ -10,6 +10,7 @@ from .color import ColorNet
 from .geometry import GeometryNet
 from .encoding import HashGridConfig
 from .grids import make_grid
+from .noise import ImageNoise
 from .proposal import ProposalField
 from .scale import ScaleNet
 from .uncertainty import UncertaintyNet
@@ -56,6 +57,8 @@ class FieldSet(nn.Module):
         self.color = ColorNet(m.z_dim, n_images, m.color_hidden, m.color_layers, codes, m.dir_freq, m.exposure)
         s0 = cfg.schedule.s_start
         self.scale = ScaleNet(m.z_dim, m.scale_conditioning, init=s0, floor=m.scale_floor)
+        self.noise = (ImageNoise(n_images, cfg.loss.nll_noise)
+                      if cfg.loss.nll_noise > 0 and m.uncertainty else None)  # the NLL's per-image noise (ours)
         bg = cfg.render.background
         if bg == "auto":  # not resolved against a scene (see train.backgrounds): the kind alone decides
             bg = "nerf++" if scene_kind == "outdoor" else "none"

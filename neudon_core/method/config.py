@@ -93,6 +93,7 @@ class LossConfig:
     nll_eps: float = 1e-3
     nll_to: str = "all"  # all: the NLL reaches the mean SDF, the scale and the colours too (the paper, sec. 3.2)
     # | variance (ours): only phi_u, so beta_C's dependence on the geometry is not a gradient on the geometry
+    nll_noise: float = 0.0  # ours: > 0 learns a colour noise sigma per image (starting here) added to beta_C^2
     ambiguity: float = 0.0  # our extension (preset `ambiguity`): variance from the colour's sensitivity to the SDF
     ambiguity_floor: float = 0.01  # colour residual floor of that target (about the sensor noise)
     eikonal: float = 0.01
@@ -349,6 +350,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError(f"loss.bias_kinds must name scene kinds ({', '.join(KINDS)})")
     if cfg.loss.bias_t not in ("argmax", "median"):
         raise ConfigError("loss.bias_t must be argmax or median")
+    if cfg.loss.nll_noise < 0:
+        raise ConfigError("loss.nll_noise must be >= 0 (0: none, the paper; > 0: the starting noise sigma)")
     if cfg.loss.nll_to not in ("all", "variance"):
         raise ConfigError("loss.nll_to must be all (the paper) or variance (phi_u only)")
     if cfg.render.mc_colors not in ("per_draw", "mean"):

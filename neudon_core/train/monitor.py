@@ -17,7 +17,8 @@ from ..runs import TENSORBOARD as FOLDER
 _GROUPS = {"loss": "loss/total", "psnr": "train/psnr", "lr_fg": "lr/fields", "lr_prop": "lr/proposal",
            "s_bound": "scale/bound", "s_mean": "scale/mean", "s_free": "scale/share_below_bound",
            "var_mean": "variance/mean", "var_raw_mean": "variance/asked", "var_cap": "variance/bound",
-           "s_it": "speed/s_per_it", "stage": "train/stage", "mc_share": "speed/mc_colour_share"}
+           "s_it": "speed/s_per_it", "stage": "train/stage", "mc_share": "speed/mc_colour_share",
+           "noise_sigma": "variance/image_noise"}
 _LOSS_TERMS = ("rgb", "eikonal", "nll", "bias", "interlevel", "mask", "curvature", "smooth", "depth", "normal",
                "points", "ncc", "warp", "ambiguity", "backdrop", "manhattan", "bg_distortion")
 

@@ -96,6 +96,8 @@ class Trainer:
         fg = [*f.geometry.parameters(), *f.color.parameters(), *f.scale.parameters()]
         if f.uncertainty is not None:
             fg += list(f.uncertainty.parameters())
+        if f.noise is not None:
+            fg += list(f.noise.parameters())
         groups = [{"params": fg, "name": "fg"}]
         if f.background is not None:
             groups.append({"params": list(f.background.parameters()), "name": "bg"})
@@ -189,6 +191,9 @@ class Trainer:
         parts["eikonal"] = (lc.eikonal, L.eikonal(out.grad, w_adapt))
         if st.nll > 0 and out.rgb_var is not None and gt.shape[0]:
             var_c = out.rgb_var if sel is None else out.rgb_var[sel]
+            if self.fields.noise is not None:  # ours: the image's noise floor beside the draws' spread
+                ids = batch["image_ids"] if sel is None else batch["image_ids"][sel]
+                var_c = var_c + self.fields.noise(ids)
             parts["nll"] = (st.nll, L.beta_nll(pred, gt, var_c, lc.nll_gamma, lc.nll_eps))
             if lc.ambiguity > 0 and out.colour_sensitivity is not None:
                 pick = (lambda t: t) if sel is None else (lambda t: t[sel])  # noqa: E731
@@ -324,6 +329,8 @@ class Trainer:
             rec["var_raw_mean"] = float(out.var_raw_mean)
         if out.var is not None:
             rec["var_mean"] = float(out.var.detach().mean())
+        if self.fields.noise is not None:
+            rec["noise_sigma"] = float(self.fields.noise(None).sqrt())  # the images' mean learned noise (ours)
         self.step_i += 1
         return rec
 

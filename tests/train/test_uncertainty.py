@@ -177,9 +177,24 @@ def test_nll_reaches_the_mean_field_in_the_paper_and_only_phi_u_with_nll_to_vari
                                                   "uncertainty": True}
 
 
+def test_image_noise_takes_the_residual_floor_in_the_nll(tiny_scene):
+    cfg = resolve_config("neudonatello", "cpu", 200, TINY + ["loss.nll_noise=0.05"])
+    tr = Trainer(Scene.load(tiny_scene), cfg, torch.device("cpu"))
+    noise = tr.fields.noise.log_sigma
+    assert any(p is noise for g in tr.optimizer.param_groups for p in g["params"])
+    rec = tr.step()
+    assert noise.grad is not None and float(noise.grad.abs().sum()) > 0
+    assert rec["noise_sigma"] == pytest.approx(0.05, rel=0.05)  # one step of lr 1e-2 from its start
+    # the paper's NLL has none, and the faithful preset keeps it off
+    assert Trainer(Scene.load(tiny_scene), resolve_config("neudonatello", "cpu", 200, TINY),
+                   torch.device("cpu")).fields.noise is None
+
+
 def test_nll_to_is_validated():
     with pytest.raises(ConfigError, match="nll_to"):
         resolve_config("neudonatello", "cpu", 100, ["loss.nll_to=geometry"])
+    with pytest.raises(ConfigError, match="nll_noise"):
+        resolve_config("neudonatello", "cpu", 100, ["loss.nll_noise=-1"])
 
 
 # ---- stage 2 freezes phi_u and the features it reads ------------------------------------------------------
