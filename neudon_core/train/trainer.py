@@ -330,7 +330,7 @@ class Trainer:
         if out.var is not None:
             rec["var_mean"] = float(out.var.detach().mean())
         if self.fields.noise is not None:
-            rec["noise_sigma"] = float(self.fields.noise(None).sqrt())  # the images' mean learned noise (ours)
+            rec["noise_sigma"] = float(self.fields.noise(None).detach().sqrt())  # the images' mean learned noise (ours)
         self.step_i += 1
         return rec
 
