@@ -87,7 +87,11 @@ _SEED = {"model.uncertainty": False, "loss.adaptive": False, "model.scale_condit
 
 register_preset(Variant("neudonatello", "the paper's method"))
 register_preset(Variant("ambiguity", "ours: neudonatello + a variance target from how little the colour "
-                        "pins the surface", {"loss.ambiguity": 0.01}))
+                        "pins the surface, the NLL on phi_u only, a learned noise per image", {
+    "loss.ambiguity": 0.01,
+    "loss.nll_to": "variance",  # the NLL moving the mean field cost icl its completeness (examples/benchmarks.md)
+    "loss.nll_noise": 0.02,  # the capture's residual floor, else phi_u runs to the variance cap
+}))
 register_preset(Variant("baseline", "NeuRodin-like: the uncertainty modules removed", _NO_UNCERTAINTY))
 register_preset(Variant("n", "ablation: + NLL", {"loss.adaptive": False, "model.scale_conditioning": "position"}))
 register_preset(Variant("na", "ablation: + NLL + adaptive weights", {"model.scale_conditioning": "position"}))
