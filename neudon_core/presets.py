@@ -86,8 +86,8 @@ _SEED = {"model.uncertainty": False, "loss.adaptive": False, "model.scale_condit
          "loss.lipschitz": 0.0}  # a single-stage seed system with a learned global scale
 
 register_preset(Variant("neudonatello", "the paper's method"))
-register_preset(Variant("ambiguity", "ours: neudonatello + a variance target from how little the colour "
-                        "pins the surface, the NLL on phi_u only, a learned noise per image", {
+register_preset(Variant("ambiguity", "ours: neudonatello + variance where colour is ambiguous, NLL to phi_u, "
+                        "image noise", {
     "loss.ambiguity": 0.01,
     "loss.nll_to": "variance",  # the NLL moving the mean field cost icl its completeness (examples/benchmarks.md)
     "loss.nll_noise": 0.02,  # the capture's residual floor, else phi_u runs to the variance cap
