@@ -74,10 +74,11 @@ class ColorNet(nn.Module):
                 parts.append(self.appearance(image_ids))
         return torch.cat(parts, dim=-1)
 
-    def _tail(self, h: torch.Tensor) -> torch.Tensor:
-        """Every layer after the first (whose output h is, pre-activation)."""
+    def _tail(self, h: torch.Tensor, frozen: bool = False) -> torch.Tensor:
+        """Every layer after the first (whose output h is, pre-activation); frozen: no gradient to their weights."""
         for layer in self.layers[1:]:
-            h = layer(torch.relu(h))
+            w, b = layer.weight_hat(), layer.lin.bias
+            h = nn.functional.linear(torch.relu(h), w.detach() if frozen else w, b.detach() if frozen else b)
         return torch.sigmoid(h)
 
     def _expose(self, rgb: torch.Tensor, image_ids: torch.Tensor | None, frozen: bool = False) -> torch.Tensor:
@@ -109,13 +110,10 @@ class ColorNet(nn.Module):
             h0 = nn.functional.linear(self._inputs(x, z, normal, view_dir, image_ids), w_hat, first.lin.bias)
         i = x.shape[-1] + z.shape[-1]
         dn = normals_n - keep(normal)[:, None]
-        tail = self.layers[1:]
         if h0.device.type not in CHUNKED_DEVICES:  # a GPU is not memory-bound here; chunks would only add launches
-            h = h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3])
-            for layer in tail:
-                h = nn.functional.linear(torch.relu(h), keep(layer.weight_hat()), keep(layer.lin.bias))
-            rgb = torch.sigmoid(h)
+            rgb = self._tail(h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3]), frozen)
         else:
+            tail = self.layers[1:]
             rgb = draw_tail(h0, dn, w_hat[:, i : i + 3], [keep(layer.weight_hat()) for layer in tail],
                             [keep(layer.lin.bias) for layer in tail])
         return self._expose(rgb, image_ids, frozen)

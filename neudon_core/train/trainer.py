@@ -190,13 +190,12 @@ class Trainer:
             w_adapt = L.adaptive_weights(var, lc.mu, lc.eta, lc.k, lc.tau)
         parts["eikonal"] = (lc.eikonal, L.eikonal(out.grad, w_adapt))
         if st.nll > 0 and out.rgb_var is not None and gt.shape[0]:
-            var_c = out.rgb_var if sel is None else out.rgb_var[sel]
+            pick = (lambda t: t) if sel is None else (lambda t: t[sel])  # noqa: E731
+            var_c = pick(out.rgb_var)
             if self.fields.noise is not None:  # ours: the image's noise floor beside the draws' spread
-                ids = batch["image_ids"] if sel is None else batch["image_ids"][sel]
-                var_c = var_c + self.fields.noise(ids)
+                var_c = var_c + self.fields.noise(pick(batch["image_ids"]))
             parts["nll"] = (st.nll, L.beta_nll(pred, gt, var_c, lc.nll_gamma, lc.nll_eps))
             if lc.ambiguity > 0 and out.colour_sensitivity is not None:
-                pick = (lambda t: t) if sel is None else (lambda t: t[sel])  # noqa: E731
                 parts["ambiguity"] = (lc.ambiguity, L.ambiguity(pick(out.ray_log_var), pred.detach(), gt,
                                                                  pick(out.colour_sensitivity), lc.ambiguity_floor,
                                                                  S.var_cap(cfg, step)))
