@@ -74,11 +74,15 @@ class ColorNet(nn.Module):
                 parts.append(self.appearance(image_ids))
         return torch.cat(parts, dim=-1)
 
+    def _tail_params(self, frozen: bool) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(W_hat, b) of every layer after the first; frozen: detached (no gradient to them)."""
+        wb = [(layer.weight_hat(), layer.lin.bias) for layer in self.layers[1:]]
+        return [(w.detach(), b.detach()) for w, b in wb] if frozen else wb
+
     def _tail(self, h: torch.Tensor, frozen: bool = False) -> torch.Tensor:
-        """Every layer after the first (whose output h is, pre-activation); frozen: no gradient to their weights."""
-        for layer in self.layers[1:]:
-            w, b = layer.weight_hat(), layer.lin.bias
-            h = nn.functional.linear(torch.relu(h), w.detach() if frozen else w, b.detach() if frozen else b)
+        """Every layer after the first (whose output h is, pre-activation)."""
+        for w, b in self._tail_params(frozen):
+            h = nn.functional.linear(torch.relu(h), w, b)
         return torch.sigmoid(h)
 
     def _expose(self, rgb: torch.Tensor, image_ids: torch.Tensor | None, frozen: bool = False) -> torch.Tensor:
@@ -113,9 +117,8 @@ class ColorNet(nn.Module):
         if h0.device.type not in CHUNKED_DEVICES:  # a GPU is not memory-bound here; chunks would only add launches
             rgb = self._tail(h0[:, None] + torch.einsum("ndk,hk->ndh", dn, w_hat[:, i : i + 3]), frozen)
         else:
-            tail = self.layers[1:]
-            rgb = draw_tail(h0, dn, w_hat[:, i : i + 3], [keep(layer.weight_hat()) for layer in tail],
-                            [keep(layer.lin.bias) for layer in tail])
+            tail = self._tail_params(frozen)
+            rgb = draw_tail(h0, dn, w_hat[:, i : i + 3], [w for w, _ in tail], [b for _, b in tail])
         return self._expose(rgb, image_ids, frozen)
 
     def lipschitz_loss(self) -> torch.Tensor:
