@@ -35,7 +35,7 @@ def _increasing(rows: Tensor) -> bool:
     return bool((rows[1:] > rows[:-1]).all())
 
 
-def _rows_and_values(grad: Tensor) -> tuple[Tensor, Tensor]:
+def rows_and_values(grad: Tensor) -> tuple[Tensor, Tensor]:
     """(distinct row ids, summed values) of a sparse gradient with one sparse dimension."""
     if grad.sparse_dim() != 1:
         raise ValueError("LazyAdamW: sparse gradients must have exactly one sparse (row) dimension")
@@ -90,7 +90,7 @@ class LazyAdamW(torch.optim.Optimizer):
                 step = state["step"].item()
                 bc = (lr / (1 - beta1**step), (1 - beta2**step) ** 0.5)
                 if sparse:
-                    rows, g = _rows_and_values(p.grad)
+                    rows, g = rows_and_values(p.grad)
                     self._sparse_update(p, rows, g, state, hyper, bc)
                 else:
                     m, v = _moments(p, state)

@@ -72,6 +72,7 @@ class HashGrid(nn.Module):
         nn.init.uniform_(self.table, -cfg.init_scale, cfg.init_scale)
         self.use_kernels = True  # fast path on CPU: fused numba kernels where no input gradient is needed
         self._meta = None
+        self.pending = None  # inside fields.grad_merge.merged_table_grads: where this step's calls read the table
 
     def _kernel_meta(self):
         if self._meta is None:
@@ -81,6 +82,12 @@ class HashGrid(nn.Module):
     def _keep_for_backward(self) -> bool:
         """Whether the kernels must keep corner rows and weights: a table gradient can be asked for."""
         return torch.is_grad_enabled() and self.table.requires_grad
+
+    def _table_in(self) -> Tensor:
+        """The table this call reads: the parameter, or its alias for a step's later calls (fields.grad_merge)."""
+        if self.pending is None or not self._keep_for_backward():
+            return self.table
+        return self.pending.table_for_call(self.table)
 
     @property
     def sparse(self) -> bool:
@@ -178,7 +185,7 @@ class HashGrid(nn.Module):
         return idx, w, dw
 
     def _gather(self, idx: Tensor) -> Tensor:
-        return self.table.index_select(0, idx.reshape(-1)).view(*idx.shape, self.cfg.n_features)
+        return self._table_in().index_select(0, idx.reshape(-1)).view(*idx.shape, self.cfg.n_features)
 
     def _pad(self, feats: Tensor) -> Tensor:
         """(N, La, F, ...) -> (N, L * F, ...) with zeros for masked levels."""
@@ -201,9 +208,9 @@ class HashGrid(nn.Module):
             return x.new_zeros((x.shape[0], self.out_dim))
         if self.impl == "fast":
             if self.use_kernels and hashgrid_cpu.usable(x, self.table):
-                return hashgrid_cpu.KernelEncode.apply(x, self.table, self, self._keep_for_backward())
+                return hashgrid_cpu.KernelEncode.apply(x, self._table_in(), self, self._keep_for_backward())
             idx, w = self._fast_weights(x, with_dw=False)
-            feats = interpolate(self.table, w, idx)[:, :, 0]  # (La, N, F)
+            feats = interpolate(self._table_in(), w, idx)[:, :, 0]  # (La, N, F)
             return self._pad(feats.transpose(0, 1))
         idx, w, _ = self._corners_and_weights(x, with_dw=False)
         g = self._gather(idx)  # (N, La, 8, F)
@@ -225,9 +232,9 @@ class HashGrid(nn.Module):
             return x.new_zeros((N, self.out_dim)), x.new_zeros((N, self.out_dim, 3))
         if self.impl == "fast":
             if self.use_kernels and hashgrid_cpu.usable(x, self.table):
-                return hashgrid_cpu.KernelEncodeJac.apply(x, self.table, self, self._keep_for_backward())
+                return hashgrid_cpu.KernelEncodeJac.apply(x, self._table_in(), self, self._keep_for_backward())
             idx, w = self._fast_weights(x, with_dw=True)
-            out = interpolate(self.table, w, idx).permute(1, 0, 3, 2)  # (N, La, F, 4)
+            out = interpolate(self._table_in(), w, idx).permute(1, 0, 3, 2)  # (N, La, F, 4)
             return self._pad(out[..., 0]), self._pad(out[..., 1:])
         idx, w, dw = self._corners_and_weights(x, with_dw=True)
         g = self._gather(idx)  # (N, La, 8, F)

@@ -328,6 +328,31 @@ if AVAILABLE:
 
 
     @njit(cache=True)
+    def _merge_rows(ra, va, rb, vb, out_r, out_v):
+        """Union of two ascending row lists with their values summed where both have a row -> its length."""
+        i = j = k = 0
+        na, nb, F = ra.shape[0], rb.shape[0], va.shape[1]
+        while i < na or j < nb:
+            if j >= nb or (i < na and ra[i] < rb[j]):
+                out_r[k] = ra[i]
+                for f in range(F):
+                    out_v[k, f] = va[i, f]
+                i += 1
+            elif i >= na or rb[j] < ra[i]:
+                out_r[k] = rb[j]
+                for f in range(F):
+                    out_v[k, f] = vb[j, f]
+                j += 1
+            else:
+                out_r[k] = ra[i]
+                for f in range(F):
+                    out_v[k, f] = va[i, f] + vb[j, f]
+                i += 1
+                j += 1
+            k += 1
+        return k
+
+    @njit(cache=True)
     def _probe(a, b):
         _prefetch_row(a, 1)
         return _popcount(b[0])
@@ -462,6 +487,18 @@ def table_grad(meta: LevelMeta, rows: Tensor, w: Tensor, grad: Tensor, F: int,
         bits[:, 0] = 0
         raise
     return rows_out, vals
+
+
+def merge_rows(ra: Tensor, va: Tensor, rb: Tensor, vb: Tensor, pool=None) -> tuple[Tensor, Tensor]:
+    """(union of the ascending int64 rows ra, rb; their values (n, F) summed): a coalesced sparse add in one
+    pass, where torch's add of two coalesced sparse CPU tensors costs ~15 ms at the cpu profile's table.
+    `pool`: a BufferPool for the outputs (no page faults on fresh memory every step)."""
+    take = (lambda shape, dtype: torch.empty(shape, dtype=dtype)) if pool is None else pool.take
+    out_r = take((ra.numel() + rb.numel(),), torch.long)
+    out_v = take((out_r.numel(), va.shape[1]), va.dtype)
+    n = _merge_rows(ra.contiguous().numpy(), va.contiguous().numpy(), rb.contiguous().numpy(),
+                    vb.contiguous().numpy(), out_r.numpy(), out_v.numpy())
+    return out_r[:n], out_v[:n]
 
 
 def adamw_rows(p: Tensor, moments: Tensor, rows: Tensor, g: Tensor, hyper, bc) -> bool:

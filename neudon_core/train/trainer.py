@@ -20,6 +20,7 @@ from ..atomic import sweep_stale, write_json, write_text
 from ..device import pick_device
 from ..errors import InputError, TrainingError
 from ..fields.fieldset import FieldSet
+from ..fields.grad_merge import merged_table_grads
 from ..progress import console, make_progress
 from ..render.renderer import RenderOutput, RenderState, render_rays
 from ..scene.model import Scene
@@ -294,14 +295,15 @@ class Trainer:
         n_rays = cfg.train.rays_stage2 if (self.stage == 2 and cfg.train.rays_stage2 > 0) else cfg.train.rays
         batch = self.data.sample(n_rays, self.mask_ray_share(), cfg.train.batch_images)
         st = self.render_state(step)
-        out = render_rays(self.fields, batch["o"], batch["d"], batch["near"], batch["far"], batch["image_ids"], st,
-                          cfg, self.data.bg_color)
-        total, parts = self.losses(batch, out, step)
-        self.optimizer.zero_grad(set_to_none=True)
-        ok = bool(torch.isfinite(total))
-        if ok:
-            total.backward()
-            ok = _grads_finite(self.optimizer)
+        with merged_table_grads(self.fields):  # the render, bias and smoothness calls: one table gradient
+            out = render_rays(self.fields, batch["o"], batch["d"], batch["near"], batch["far"], batch["image_ids"],
+                              st, cfg, self.data.bg_color)
+            total, parts = self.losses(batch, out, step)
+            self.optimizer.zero_grad(set_to_none=True)
+            ok = bool(torch.isfinite(total))
+            if ok:
+                total.backward()
+        ok = ok and _grads_finite(self.optimizer)
         rec: dict[str, Any] = {"step": step + 1, "stage": self.stage}
         if not ok:
             self.optimizer.zero_grad(set_to_none=True)
