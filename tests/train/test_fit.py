@@ -402,3 +402,19 @@ def test_held_out_views_render_within_eval_max_side(tiny_scene, monkeypatch):
     tr.cfg.train.eval_max_side = 0
     tr.evaluate(1)
     assert seen[-1] == 0  # 0: the training size
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), None])
+def test_grads_finite_sees_one_bad_value_in_a_dense_or_sparse_gradient(bad):
+    from neudon_core.train.trainer import _grads_finite
+
+    dense, table, empty = (torch.nn.Parameter(torch.zeros(s)) for s in ((4, 3), (50, 2), (7, 2)))
+    opt = torch.optim.SGD([dense, table, empty], lr=0.1)
+    for where in ("dense", "sparse"):
+        g, vals = torch.ones(4, 3), torch.ones(5, 2)
+        if bad is not None:
+            (g if where == "dense" else vals)[1, 1] = bad
+        dense.grad = g
+        table.grad = torch.sparse_coo_tensor(torch.tensor([[3, 8, 9, 20, 41]]), vals, (50, 2))
+        empty.grad = torch.sparse_coo_tensor(torch.zeros((1, 0), dtype=torch.long), torch.zeros(0, 2), (7, 2))
+        assert _grads_finite(opt) is (bad is None)
