@@ -111,9 +111,10 @@ class GeometryNet(nn.Module):
                           tap_feats: bool = False):
         """forward(x) and numerical_grad(x, step, ...) with one grid lookup for the points and their taps.
 
-        Why: each grid call's backward gives the table its own sparse gradient, and autograd sums them
-        with a sparse add that costs ~20-35 ms at the cpu profile (the gradient touches nearly every row),
-        more than the lookups themselves. -> (f, z, feats, grad, fsum, taps) as the two calls give."""
+        Why: each grid call's backward gives the table its own sparse gradient, and summing them costs a
+        pass over nearly every row (torch's sparse add ~20-35 ms at the cpu profile; a training step's merge,
+        fields.grad_merge, ~2.5 ms), besides a second kernel launch. -> (f, z, feats, grad, fsum, taps) as
+        the two calls give."""
         n = x.shape[0]
         xt = (x[:, None, :] + self._stencil_offsets(x, step, with_laplacian, taps)).reshape(-1, 3)
         feats_all = self.grid(torch.cat([x, xt]))

@@ -50,17 +50,19 @@ def merged_table_grads(module: nn.Module) -> Iterator[None]:
         for g in grids:
             p, g.pending = g.pending, None
             if p is not None and p.alias is not None and p.alias.grad is not None:
-                fold_grad(g.table, p.alias.grad, g._kernel_meta().pool if hashgrid_cpu.ready() else None)
+                fold_grad(g.table, p.alias.grad, g)
 
 
-def fold_grad(param: Tensor, g: Tensor, pool=None) -> None:
-    """param.grad += g; two sparse CPU gradients by one merge of their ascending rows."""
+def fold_grad(param: Tensor, g: Tensor, grid: HashGrid | None = None) -> None:
+    """param.grad += g; two sparse CPU gradients by one merge of their ascending rows (into `grid`'s pooled
+    buffers where given)."""
     from neudon_core.optim import rows_and_values
 
     a = param.grad
     if a is None:
         param.grad = g
     elif a.is_sparse and g.is_sparse and a.device.type == "cpu" and a.dtype == torch.float32 and hashgrid_cpu.ready():
+        pool = None if grid is None else grid._kernel_meta().pool
         rows, vals = hashgrid_cpu.merge_rows(*rows_and_values(a), *rows_and_values(g), pool)
         param.grad = sparse_rows(rows, vals, param.shape[0])
     else:

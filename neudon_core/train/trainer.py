@@ -270,7 +270,7 @@ class Trainer:
             x = x[torch.randperm(x.shape[0], device=x.device)[: lc.smooth_points]]
         geo = self.fields.geometry
         with torch.no_grad():  # the tangent needs the normal first; one lookup with gradient then takes both
-            # points, as two would cost a sparse add of the grid's gradients (fields/geometry.forward_numerical)
+            # points, as two would sum two table gradients (fields/geometry.forward_numerical)
             tang = F.normalize(torch.cross(F.normalize(geo.forward_with_grad(x)[3], dim=-1), torch.randn_like(x),
                                            dim=-1), dim=-1)
         n = x.shape[0]
