@@ -7,7 +7,8 @@ and both moments for the optimiser (issue 2). Compiled loops remove both:
   second gathers; the rows and weights are kept for the backward, which so never repeats the maths;
 - backward: the touched rows become a bitset (levels own disjoint rows and words, so threads split by
   level and never race); each corner's slot in the compact, row-sorted gradient is a rank in that bitset,
-  so gradients are summed straight into the coalesced output, with no table-sized accumulator;
+  so gradients are summed straight into the coalesced output, with no table-sized accumulator. Small
+  tables, and batches with several corners per row, sum into a per-thread copy instead (`_dense_backward`);
 - step: the optimiser updates those rows in place in one pass over parameter and moments.
 Per-step arrays come from a `BufferPool` (no fresh page faults per step).
 
@@ -277,6 +278,61 @@ if AVAILABLE:
                         vals[k, f] += wc * grad[n, lvl * F + f]
             bits[wo : wo + n_words[lvl], 0] = 0  # marks cleared behind the level
 
+    # -- backward into a dense accumulator per thread (small tables, many corners a row: _dense_backward) --
+    # Where a thread's copy of the whole table fits in cache, summing into it is cheaper than ranking every
+    # corner in the bitset; threads split the points (not the levels: 5 levels balance badly over 2 threads),
+    # and the touched rows are kept per thread as bytes, so the same rows as the bitset path come out.
+    @njit(cache=True, parallel=True)
+    def _scatter_dense(rows, w, grad, acc, touched):
+        La, N, _ = rows.shape
+        T, _, F = acc.shape
+        per = (N + T - 1) // T
+        for t in prange(T):
+            acc[t] = 0.0
+            touched[t] = 0
+            lo, hi = t * per, min(N, t * per + per)
+            for lvl in range(La):
+                for n in range(lo, hi):
+                    for c in range(8):
+                        r = rows[lvl, n, c]
+                        wc = w[lvl, n, c]
+                        touched[t, r] = 1
+                        for f in range(F):
+                            acc[t, r, f] += wc * grad[n, lvl * F + f]
+
+    @njit(cache=True, parallel=True)
+    def _compact_dense(acc, touched, rows_out, vals, block):
+        """The touched rows ascending and their gradients summed over the threads' copies; returns the count.
+        Two passes over blocks of rows (count, then write at the block's prefix), both parallel."""
+        T, R, F = acc.shape
+        nb = (R + block - 1) // block
+        cnt = np.zeros(nb + 1, np.int64)
+        for b in prange(nb):
+            c = 0
+            for r in range(b * block, min(R, b * block + block)):
+                hit = 0
+                for t in range(T):
+                    hit |= touched[t, r]
+                c += hit
+            cnt[b + 1] = c
+        for b in range(nb):
+            cnt[b + 1] += cnt[b]
+        for b in prange(nb):
+            k = cnt[b]
+            for r in range(b * block, min(R, b * block + block)):
+                hit = 0
+                for t in range(T):
+                    hit |= touched[t, r]
+                if hit:
+                    rows_out[k] = r
+                    for f in range(F):
+                        s = np.float32(0.0)
+                        for t in range(T):
+                            s += acc[t, r, f]
+                        vals[k, f] = s
+                    k += 1
+        return cnt[nb]
+
     # A kernel of its own rather than a flag of `_scatter` (as `_gather_jac`, `_rows_weights_jac`): the
     # weights have another rank, and the plain backward stays free of the Jacobian's loads.
     @njit(cache=True, parallel=True)
@@ -402,6 +458,18 @@ def _level_order(n: int) -> np.ndarray:
 
 
 _NO_GRAD_CHUNK = 16384  # points per pass when nothing is kept for a backward (mesh extraction): bounded scratch
+# The plain backward sums into a per-thread copy of the table (`_scatter_dense`) where the copy is small
+# (the proposal and background grids: 4.9 vs 9.6 ms a call at the cpu profile's first proposal, 66k x 2
+# rows, 33k points) or where the batch's corners outnumber the rows enough to pay for zeroing and
+# compacting a copy of at most _DENSE_CAP values (stage 1's 82k taps on the cpu profile's geometry grid:
+# 35.6 vs 42.8 ms); elsewhere the bitset ranks cost less (stage 2's 16k samples on that grid: 13.5 vs 9.1
+# ms; paper-size tables). 2 threads, AMD EPYC. The dense sum's order depends on the thread count (as
+# torch's own reductions do); the bitset path's does not.
+_DENSE_MAX = 1 << 18  # table values (rows x F) always summed densely
+_DENSE_CAP = 1 << 21  # table values up to which a dense sum is taken for a batch with many corners
+_DENSE_CORNERS = 4  # corners per table row above which it is
+_DENSE_BYTES = 32 << 20  # at most this much for all threads' copies of a table
+_COMPACT_BLOCK = 8192  # rows per block of the compaction
 _GATHER_CHUNK = 512  # points per level-major block of the gather (the best of 256..8192: examples/design-notes.md)
 
 
@@ -420,6 +488,16 @@ class LevelMeta:
         self.bits = np.zeros((int(self.n_words.sum()), 2), dtype=np.uint64)  # (marks, set bits before the word)
         self.index_dtype = torch.int32 if int(self.sizes.sum()) < 2**31 else torch.int64
         self.pool = BufferPool()
+        self.n_rows, self.n_features = int(self.sizes.sum()), int(grid.cfg.n_features)
+        self._acc = self._touched = None
+
+    def dense_buffers(self) -> tuple[np.ndarray, np.ndarray]:
+        """One accumulator (rows, F) and one touched-row byte array per numba thread (zeroed by the kernel)."""
+        t = max(1, threads())
+        if self._acc is None or self._acc.shape[0] != t:
+            self._acc = np.zeros((t, self.n_rows, self.n_features), np.float32)
+            self._touched = np.zeros((t, self.n_rows), np.uint8)
+        return self._acc, self._touched
 
 
 def encode(meta: LevelMeta, x: Tensor, table: Tensor, n_active: int, out_dim: int, keep: bool, jac: bool = False):
@@ -462,13 +540,26 @@ def increasing(rows: Tensor) -> bool:
     return rows.numel() < 2 or bool(_increasing(rows.contiguous().numpy()))
 
 
+def _dense_backward(values: int, corners: int, n_rows: int) -> bool:
+    if values * max(1, threads()) * 4 > _DENSE_BYTES:
+        return False
+    return values <= _DENSE_MAX or (values <= _DENSE_CAP and corners >= _DENSE_CORNERS * n_rows)
+
+
 def table_grad(meta: LevelMeta, rows: Tensor, w: Tensor, grad: Tensor, F: int,
                grad_jac: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """(distinct rows ascending, their summed gradients) of the table for output gradients `grad` (and of
     the spatial Jacobian, `grad_jac`), from the corner rows and weights `encode` kept."""
     La = rows.shape[0]
-    order = _level_order(La)
     rn, wn = rows.numpy(), w.numpy()
+    if grad_jac is None and _dense_backward(meta.n_rows * F, rows.numel(), meta.n_rows):
+        acc, touched = meta.dense_buffers()
+        rows_out = meta.pool.take((meta.n_rows,), torch.long)
+        vals = meta.pool.take((meta.n_rows, F), torch.float32)
+        _scatter_dense(rn, wn, grad.detach().contiguous().numpy(), acc, touched)
+        k = int(_compact_dense(acc, touched, rows_out.numpy(), vals.numpy(), _COMPACT_BLOCK))
+        return rows_out[:k], vals[:k]
+    order = _level_order(La)
     counts = np.zeros(La, dtype=np.int64)
     bits = meta.bits
     try:

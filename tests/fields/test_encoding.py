@@ -254,7 +254,9 @@ needs_kernels = pytest.mark.skipif(not hashgrid_cpu.AVAILABLE, reason="numba CPU
 @needs_kernels
 @pytest.mark.parametrize("points", ["random", "rays"])
 @pytest.mark.parametrize("active", [SMALL.n_levels, 3])
-def test_cpu_kernels_match_the_torch_path_and_the_reference(points, active):
+@pytest.mark.parametrize("backward", ["dense", "bitset"])
+def test_cpu_kernels_match_the_torch_path_and_the_reference(points, active, backward, monkeypatch):
+    monkeypatch.setattr(hashgrid_cpu, "_DENSE_MAX", 1 << 40 if backward == "dense" else 0)
     fast, ref = pair()
     for m in (fast, ref):
         m.level_mask(active)
@@ -352,6 +354,7 @@ def test_kernel_outputs_take_in_place_ops_and_no_grad_chunks_match(monkeypatch):
 
 @needs_kernels
 def test_a_failed_backward_leaves_no_touched_row_marks(monkeypatch):
+    monkeypatch.setattr(hashgrid_cpu, "_DENSE_MAX", 0)  # the bitset path (a small table's is marks-free)
     fast, ref = pair()
     x = random_points(500)
     w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(7))
@@ -369,6 +372,29 @@ def test_a_failed_backward_leaves_no_touched_row_marks(monkeypatch):
     for m in (fast, ref):
         (m(x) @ w).sin().sum().backward()
     assert rel(fast.table.grad, ref.table.grad) < 1e-5
+
+
+@needs_kernels
+def test_dense_and_bitset_backwards_give_the_same_rows_and_sums_at_any_thread_count(monkeypatch):
+    import numba
+
+    fast, _ = pair()
+    x = torch.cat([ray_points(40, 48), random_points(700)])
+    w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(5))
+    grads = {}
+    n0 = numba.get_num_threads()
+    try:
+        for name, limit, threads in (("bitset", 0, n0), ("dense", 1 << 40, n0), ("dense 1 thread", 1 << 40, 1)):
+            monkeypatch.setattr(hashgrid_cpu, "_DENSE_MAX", limit)
+            numba.set_num_threads(threads)
+            fast.table.grad = None
+            (fast(x) @ w).sin().sum().backward()
+            grads[name] = fast.table.grad.coalesce()
+    finally:
+        numba.set_num_threads(n0)
+    for name in ("dense", "dense 1 thread"):
+        assert torch.equal(grads[name]._indices(), grads["bitset"]._indices()), name
+        assert rel(grads[name], grads["bitset"]) < 1e-6, name
 
 
 @needs_kernels
