@@ -486,9 +486,9 @@ class LevelMeta:
         self.n_words = (self.sizes + 63) // 64  # each level's bits start on a word of their own
         self.word_off = np.concatenate([[0], np.cumsum(self.n_words)[:-1]]).astype(np.int64)
         self.bits = np.zeros((int(self.n_words.sum()), 2), dtype=np.uint64)  # (marks, set bits before the word)
-        self.index_dtype = torch.int32 if int(self.sizes.sum()) < 2**31 else torch.int64
-        self.pool = BufferPool()
         self.n_rows, self.n_features = int(self.sizes.sum()), int(grid.cfg.n_features)
+        self.index_dtype = torch.int32 if self.n_rows < 2**31 else torch.int64
+        self.pool = BufferPool()
         self._acc = self._touched = None
 
     def dense_buffers(self) -> tuple[np.ndarray, np.ndarray]:

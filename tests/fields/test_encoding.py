@@ -256,7 +256,9 @@ needs_kernels = pytest.mark.skipif(not hashgrid_cpu.AVAILABLE, reason="numba CPU
 @pytest.mark.parametrize("active", [SMALL.n_levels, 3])
 @pytest.mark.parametrize("backward", ["dense", "bitset"])
 def test_cpu_kernels_match_the_torch_path_and_the_reference(points, active, backward, monkeypatch):
-    monkeypatch.setattr(hashgrid_cpu, "_DENSE_MAX", 1 << 40 if backward == "dense" else 0)
+    # dense: every table summed densely; bitset: no dense copy allowed at all (the many-corner rule would
+    # otherwise take the dense path for this small table too)
+    monkeypatch.setattr(hashgrid_cpu, "_DENSE_MAX" if backward == "dense" else "_DENSE_BYTES", 1 << 40 if backward == "dense" else 0)
     fast, ref = pair()
     for m in (fast, ref):
         m.level_mask(active)
@@ -354,7 +356,7 @@ def test_kernel_outputs_take_in_place_ops_and_no_grad_chunks_match(monkeypatch):
 
 @needs_kernels
 def test_a_failed_backward_leaves_no_touched_row_marks(monkeypatch):
-    monkeypatch.setattr(hashgrid_cpu, "_DENSE_MAX", 0)  # the bitset path (a small table's is marks-free)
+    monkeypatch.setattr(hashgrid_cpu, "_DENSE_BYTES", 0)  # the bitset path (the dense one keeps no marks)
     fast, ref = pair()
     x = random_points(500)
     w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(7))
@@ -382,10 +384,11 @@ def test_dense_and_bitset_backwards_give_the_same_rows_and_sums_at_any_thread_co
     x = torch.cat([ray_points(40, 48), random_points(700)])
     w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(5))
     grads = {}
-    n0 = numba.get_num_threads()
+    n0, many = numba.get_num_threads(), numba.config.NUMBA_NUM_THREADS
     try:
-        for name, limit, threads in (("bitset", 0, n0), ("dense", 1 << 40, n0), ("dense 1 thread", 1 << 40, 1)):
-            monkeypatch.setattr(hashgrid_cpu, "_DENSE_MAX", limit)
+        for name, key, value, threads in (("bitset", "_DENSE_BYTES", 0, many), ("dense", "_DENSE_MAX", 1 << 40, many),
+                                          ("dense 1 thread", "_DENSE_MAX", 1 << 40, 1)):
+            monkeypatch.setattr(hashgrid_cpu, key, value)
             numba.set_num_threads(threads)
             fast.table.grad = None
             (fast(x) @ w).sin().sum().backward()
