@@ -73,7 +73,21 @@ register_profile(Variant("cpu", "the same method smaller and shorter, for 2 CPU 
     "train.chunk": 2048,
     "loss.smooth_points": 1024, "loss.bias_ramp_frac": 0.1,
     "loss.bias_kinds": ("object", "outdoor"),  # indoors the bias term pushed cameras inside the solid
+    "train.capacity": "auto",
 }))
+
+# A profile's finer tier: what `train.capacity = auto` switches to for an object whose cameras' pixel
+# footprint at the region's centre asks for a finest level nearer (in log) twice the profile's than its own
+# (train/capacity.py). The cpu tier is the setting that took dtu_scan24 past 26 dB in 18 minutes: the finest
+# level doubled, the table 4x, and the samples a finer grid needs spent as twice the stage-2 rays at 3/4 the
+# final samples each (examples/benchmarks.md, "DTU past 26 dB").
+CAPACITY_TIERS: dict[str, dict[str, Any]] = {
+    "cpu": {"grid.finest_res": 512, "grid.log2_table": 18, "train.rays_stage2": 1024, "proposal.n_final": 24},
+}
+
+
+def capacity_keys(profile: str) -> tuple[str, ...]:
+    return tuple(CAPACITY_TIERS.get(profile, {}))
 
 # ---- presets ------------------------------------------------------------------------------------------
 

@@ -101,6 +101,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                           highlight=False)
             if "appearance" in info:
                 console.print(f"appearance: {info['appearance']}", highlight=False)
+            if "capacity" in info:
+                console.print(f"capacity: {info['capacity']}", highlight=False)
             if "masks" in info:
                 console.print(f"masks: {info['masks']}", highlight=False)
             if info.get("extended"):

@@ -145,6 +145,7 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
         console.print(f"{c.preset} / {c.profile}, {c.train.iters} iterations from step {step}, {dev}; images "
                       f"{info['images']}; background {c.render.background}: {info['background']}"
                       + (f"; appearance: {info['appearance']}" if "appearance" in info else "")
+                      + (f"; capacity: {info['capacity']}" if "capacity" in info else "")
                       + (f"; masks: {info['masks']}" if "masks" in info else ""), highlight=False)
 
     r = fit(scene_dir, run_dir, tcfg, resume=resume, device=cfg.device, on_start=header)

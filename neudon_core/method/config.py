@@ -177,6 +177,8 @@ class TrainConfig:
     iters: int = 300_000
     rays: int = 512
     rays_stage2: int = 0  # 0: same as `rays` (Tanks and Temples profile uses 8192)
+    capacity: str = "fixed"  # fixed (as configured) | auto (the profile's finer tier where the cameras' pixel
+    # footprint asks for it, train/capacity.py) | fine (that tier whatever the cameras); a run records fixed or fine
     stage_switch: float = 0.5  # fraction of the run; >= 1 means single stage
     grad_stage1: str = "numerical"  # numerical | analytic
     grad_stage2: str = "analytic"
@@ -313,6 +315,7 @@ def resolve_config(preset: str = "neudonatello", profile: str | None = None, ite
     cfg = Config(preset=preset, profile=profile)
     _apply_variant(cfg, list(registry.PROFILES[profile].values.items()), f"profile {profile}")
     _apply_variant(cfg, registry.preset_values(preset), f"preset {preset}")
+    preset_made = _flatten(cfg.to_dict())
     for key, value in _flatten(dict(file_values or {})).items():
         if key in ("preset", "profile") or key in RETIRED_KEYS:
             continue
@@ -326,6 +329,13 @@ def resolve_config(preset: str = "neudonatello", profile: str | None = None, ite
             raise ConfigError(f"--set {item!r}: expected key=value (e.g. loss.nll=0.02)")
         key, value = item.split("=", 1)
         _set(cfg, key.strip(), value.strip(), source="--set")
+    now = _flatten(cfg.to_dict())
+    explicit = {k for k in registry.capacity_keys(profile) if now[k] != preset_made[k]}  # a config dump reloads as auto
+    if cfg.train.capacity == "auto" and explicit:
+        cfg.train.capacity = "fixed"  # a grid or ray count the user chose is not re-chosen from the cameras
+    if cfg.train.capacity == "fine":  # the tier asked for by name: the keys the user set themselves stay
+        _apply_variant(cfg, [(k, v) for k, v in registry.CAPACITY_TIERS.get(profile, {}).items() if k not in explicit],
+                       f"train.capacity tier of profile {profile}")
     validate_config(cfg)
     return cfg
 
@@ -358,6 +368,11 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("render.mc_colors must be per_draw or mean")
     if cfg.model.unc_features not in ("frozen", "live"):
         raise ConfigError("model.unc_features must be frozen or live")
+    if cfg.train.capacity not in ("fixed", "auto", "fine"):
+        raise ConfigError("train.capacity must be fixed, auto (from the cameras' pixel footprint) or fine")
+    if cfg.train.capacity == "fine" and not registry.capacity_keys(cfg.profile):
+        raise ConfigError(f"train.capacity=fine: profile {cfg.profile} has no finer tier (only "
+                          f"{', '.join(p for p in registry.PROFILES if registry.capacity_keys(p))} do)")
     if cfg.render.background not in BACKGROUNDS:
         raise ConfigError(f"render.background must be one of {', '.join(BACKGROUNDS)}")
     if len(cfg.render.bg_init) not in (0, 3):

@@ -28,6 +28,7 @@ from . import losses as L
 from ..method import schedules as S
 from .appearance import describe as describe_appearance, resolve_appearance
 from .backgrounds import resolve_background
+from .capacity import describe as describe_capacity, resolve_capacity
 from .health import HealthCheck
 from .manhattan import manhattan_prior
 from .multiview import MultiViewTerms, surface_crossing
@@ -77,6 +78,7 @@ class Trainer:
         self.scene, self.cfg, self.device = scene, cfg, device
         self.background_reason = resolve_background(cfg, scene)
         self.appearance_reason = resolve_appearance(cfg, scene) or "as in the run's config"
+        self.capacity_reason = resolve_capacity(cfg, scene) or "as in the run's config"
         torch.manual_seed(cfg.train.seed)
         self.priors = check_priors(cfg, scene)
         self.data = RaySource(scene, device, depth="depth" in self.priors, normal="normal" in self.priors,
@@ -610,6 +612,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         _check_no_other_run(run_dir, Path(scene.root))
     bg_reason = resolve_background(cfg, scene)  # before the config check: a saved run's config is resolved
     app_reason = resolve_appearance(cfg, scene)
+    cap_reason = resolve_capacity(cfg, scene.downscaled(downscale_factor(cfg, scene)))
     extended = None
     if resume:
         ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
@@ -620,6 +623,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     trainer = Trainer(scene, cfg, dev)
     trainer.background_reason = bg_reason or "as in the run's config"
     trainer.appearance_reason = app_reason or "as in the run's config"
+    trainer.capacity_reason = cap_reason or "as in the run's config"
     if ck is None:
         trainer.initialise_shape()
     if ck is not None:
@@ -654,7 +658,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         images = f"{c0.width}x{c0.height}" + (f" -> {c1.width}x{c1.height} (downscale {trainer.scene.downscale})"
                                              if trainer.scene.downscale > 1 else "")
         info = {"background": trainer.background_reason, "images": images, "priors": list(trainer.priors),
-                "appearance": f"{describe_appearance(cfg)} ({trainer.appearance_reason})"}
+                "appearance": f"{describe_appearance(cfg)} ({trainer.appearance_reason})",
+                "capacity": f"{describe_capacity(cfg)}: {trainer.capacity_reason}"}
         if not tensorboard:
             info["monitor"] = "TensorBoard off (--no-tensorboard)"
         if extended is not None:

@@ -1,0 +1,63 @@
+"""How much grid a run gets, chosen from the capture: `train.capacity = auto` (the cpu profile) gives an
+object the profile's finer tier (presets.CAPACITY_TIERS) when its cameras see finer detail than the
+profile's finest cell can hold.
+
+The measure is the finest level at which one cell spans one training pixel at the region's centre: the
+grid spans 2 normalised units, a pixel there spans distance / focal, so the level is 2 * focal / distance
+(median over the training cameras, at the training image size). The cpu profile's 256 sits below every real
+capture's (dtu_scan24 ~500, lego ~410, figurine ~340) and above the 160 px synthetic object's (~150), where
+a finer grid made the normals bumpy: nothing in its photos holds the finer cells still
+(examples/benchmarks.md). Rooms keep the profile: their cameras stand inside the region, so a footprint at
+its centre says little about the walls.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import presets as registry
+from ..scene.model import Scene
+
+TIER_AT = math.sqrt(2.0)  # switch where the needed level is nearer (in log) 2x the profile's finest than 1x
+
+
+def pixel_level(scene: Scene) -> float:
+    """The finest level (cells across the [-1, 1] grid) with one cell per pixel at the region's centre."""
+    levels = []
+    for i in scene.split_indices("train") or range(len(scene.frames)):
+        cam = scene.frames[i].camera
+        d = float(np.linalg.norm(scene.normalization.to_normalized(cam.center[None])[0]))
+        if d > 1e-9:
+            levels.append(2.0 * 0.5 * (cam.fx + cam.fy) / d)
+    return float(np.median(levels)) if levels else 0.0
+
+
+def resolve_capacity(cfg, scene: Scene) -> str:
+    """Replace `train.capacity = auto` by `fine` (the profile's tier applied) or `fixed` for this scene, at
+    its training image size, in place; -> the reason for the run header ("" when the config was already
+    resolved: a saved run's, or `fixed` / `fine` chosen by the user, which `resolve_config` applies)."""
+    from ..method.config import _apply_variant
+
+    if cfg.train.capacity != "auto":
+        return ""
+    tier = registry.CAPACITY_TIERS.get(cfg.profile, {})
+    finest = cfg.grid.finest_res
+    cfg.train.capacity = "fixed"
+    if not tier:
+        return f"the profile's (profile {cfg.profile} has no finer tier)"
+    if scene.kind == "indoor":
+        return "the profile's (a room: the cameras stand inside the region)"
+    level = pixel_level(scene)
+    if level < TIER_AT * finest:
+        return f"the profile's (one cell per pixel at the centre needs a finest level of {level:.0f}; it has {finest})"
+    _apply_variant(cfg, list(tier.items()), f"train.capacity tier of profile {cfg.profile}")
+    cfg.train.capacity = "fine"
+    return f"the finer tier (one cell per pixel at the centre needs a finest level of {level:.0f}; the profile has {finest})"
+
+
+def describe(cfg) -> str:
+    g, t = cfg.grid, cfg.train
+    return (f"grid finest level {g.finest_res}, table 2^{g.log2_table}; {t.rays_stage2 or t.rays} stage-2 rays x "
+            f"{cfg.proposal.n_final} samples")
