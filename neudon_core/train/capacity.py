@@ -36,12 +36,12 @@ def pixel_level(scene: Scene) -> float:
 
 def resolve_capacity(cfg, scene: Scene) -> str:
     """Replace `train.capacity = auto` by `fine` (the profile's tier applied) or `fixed` for this scene, at
-    its training image size, in place; -> the reason for the run header ("" when the config was already
-    resolved: a saved run's, or `fixed` / `fine` chosen by the user, which `resolve_config` applies)."""
+    its training image size, in place; -> the reason for the run header ("" for `fixed`: the profile's or
+    the user's grid; `fine` asked for by name is applied by `resolve_config`)."""
     from ..method.config import _apply_variant
 
     if cfg.train.capacity != "auto":
-        return ""
+        return "the finer tier, as the config says" if cfg.train.capacity == "fine" else ""
     tier = registry.CAPACITY_TIERS.get(cfg.profile, {})
     finest = cfg.grid.finest_res
     cfg.train.capacity = "fixed"

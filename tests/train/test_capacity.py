@@ -45,7 +45,9 @@ def test_an_object_seen_finer_than_the_profile_gets_the_finer_tier_and_a_coarse_
     assert coarse.train.capacity == "fixed" and _values(coarse) == profile
     assert "finer tier" in resolve_capacity(fine, _zoomed(s, 1.6 * 256 / base))
     assert fine.train.capacity == "fine" and _values(fine) == TIER
-    assert resolve_capacity(fine, s) == ""  # resolved once: a saved run is not re-chosen on resume
+    before = fine.to_dict()
+    assert "as the config says" in resolve_capacity(fine, s)  # resolved once: a saved run is not re-chosen
+    assert fine.to_dict() == before
 
 
 def test_rooms_keep_the_profile(tiny_scene):
