@@ -1,14 +1,15 @@
 """How much grid a run gets, chosen from the capture: `train.capacity = auto` (the cpu profile) gives an
-object the profile's finer tier (presets.CAPACITY_TIERS) when its cameras see finer detail than the
+object the profile's finer tier (presets.CAPACITY_TIERS) when its cameras see clearly finer detail than the
 profile's finest cell can hold.
 
 The measure is the finest level at which one cell spans one training pixel at the region's centre: the
 grid spans 2 normalised units, a pixel there spans distance / focal, so the level is 2 * focal / distance
-(median over the training cameras, at the training image size). The cpu profile's 256 sits below every real
-capture's (dtu_scan24 ~500, lego ~410, figurine ~340) and above the 160 px synthetic object's (~150), where
-a finer grid made the normals bumpy: nothing in its photos holds the finer cells still
-(examples/benchmarks.md). Rooms keep the profile: their cameras stand inside the region, so a footprint at
-its centre says little about the walls.
+(median over the training cameras, at the training image size). dtu_scan24 (~500) and lego (~410) pass the
+switch and gained 1.3 and 0.8 dB; fox (~356) and figurine (~343) stay below it, and forced onto the tier one
+gained 0.6 dB and the other lost 0.5; on the 160 px synthetic object (~150) the tier made the normals bumpy
+(F1@0.01 0.99 -> 0.90): nothing in its photos holds the finer cells still (examples/benchmarks.md, "Capacity
+from the cameras"). Rooms keep the profile: their cameras stand inside the region, so a footprint at its
+centre says little about the walls.
 """
 
 from __future__ import annotations
