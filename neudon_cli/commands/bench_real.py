@@ -17,7 +17,9 @@ from neudon_core.progress import console, results
 def register(app: typer.Typer, bench: typer.Typer) -> None:
     @bench.command("real", help="Real captures (DTU, fox, figurine, lego with and without masks, ICL living room) "
                                 "through prepare -> fit -> mesh at the default fit: held-out PSNR, mesh sanity, time, "
-                                "a picture each; resumable, ~15-25 min per capture on 2 cores.")
+                                "a picture each; resumable, ~15-25 min per capture on 2 cores. demo_nomask, the "
+                                "built-in object without masks, is scored against its own mesh and timed against "
+                                "15 minutes.")
     def bench_real_cmd(
         out: Path = typer.Option(Path("bench-real"), "-o", "--output", "--out", help="working folder (scenes, runs, cached results)"),
         data: Path = typer.Option(Path("../shared/data"), "--data", help="the shared data folder"),

@@ -4,7 +4,8 @@ Users judge a reconstruction by looking at it and by whether it is one piece, so
 held-out PSNR (inside the masks too where the capture has them), the mesh's sanity (share of faces in its
 largest component, share outside the region of interest), wall time and s/it, and writes a picture: the
 held-out photo beside the mesh seen from the same camera. Entries are cached as OUT/results/NAME.json with
-the settings that made them; a fit that stopped resumes from its checkpoint.
+the settings that made them; a fit that stopped resumes from its checkpoint. One entry is not a photo: the
+built-in demo object without masks, scored against its own mesh and timed against issue 15's 15 minutes.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ class Capture:
     kind: str | None = None
     masks: bool = True  # False: the source's masks are dropped (an unmasked capture)
     what: str = ""
+    budget_min: float | None = None  # a wall-clock target from scene to scores (the table says whether it held)
+    views: int | None = None  # reader "builtin": the synthetic scene's size (None: the demo's own)
+    size: int | None = None
 
 
 CAPTURES = (
@@ -45,6 +49,10 @@ CAPTURES = (
     Capture("lego_nomask", "lego_train", "blender", masks=False, what="the same on white, masks dropped"),
     Capture("icl_livingroom1", "icl_livingroom1", "transforms", kind="indoor",
             what="photo-realistic room corner, textureless walls, 71 x 640x480"),
+    # Not a photo: the reference of issue 15's first acceptance point (>= 28 dB, F1@0.01 >= 0.95 within 15
+    # minutes on 2 cores). Its time target lives here, not in a test, and it scores against its own mesh.
+    Capture("demo_nomask", "", "builtin", kind="object", masks=False, budget_min=15.0,
+            what="the built-in demo object rendered without masks, 64 x 160x160"),
 )
 NAMES = tuple(c.name for c in CAPTURES)
 
@@ -82,6 +90,14 @@ def prepare_capture(c: Capture, data: Path, out: Path) -> tuple[Path, float]:
     scene_dir = out / "scenes" / c.name
     if (scene_dir / "scene.json").is_file():
         return scene_dir, 0.0
+    if c.reader == "builtin":
+        from ..synthetic.scenes import generate_scene
+
+        t = time.perf_counter()
+        if scene_dir.exists():
+            shutil.rmtree(scene_dir)
+        generate_scene(scene_dir, c.kind or "object", c.views, c.size, c.size, progress=False, masks=c.masks)
+        return scene_dir, time.perf_counter() - t
     src = data / c.folder / c.path
     if not src.exists():
         raise InputError(f"{src}: capture {c.name!r} not found (is --data the shared data folder?)")
@@ -113,6 +129,18 @@ def mesh_sanity(vertices_norm: np.ndarray, faces: np.ndarray, kind: str) -> dict
             "outside_roi": float(outside.mean()), "components": int((counts > 0).sum())}
 
 
+def ground_truth_scores(run_dir: Path, scene) -> dict[str, Any]:
+    """F1@0.01 and Chamfer (normalised units) against the scene's own mesh, for the synthetic entries: the
+    real captures have none, and their PSNR is all the table can say."""
+    gt = scene.gt_mesh_path()
+    if gt is None or not Path(gt).is_file():
+        return {}
+    from ..evaluate.run_folder import evaluate_run
+
+    m = evaluate_run(run_dir, thresholds=[0.01]).metrics
+    return {"f1@0.01": float(m.at[0].f1), "chamfer": float(m.chamfer)}
+
+
 def _signature(cfg: RealBenchConfig, tcfg, c: Capture) -> dict[str, Any]:
     return {"capture": asdict(c), "config": tcfg.to_dict(), "res": cfg.res}
 
@@ -137,6 +165,7 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
     if cfg.cached_only:
         return {"name": c.name, "not_run": True}
     console.rule(f"[bold]{c.name}[/]: {c.what}")
+    t_all = time.perf_counter()
     scene_dir, t_prep = prepare_capture(c, Path(cfg.data), out)
     run_dir = out / "runs" / c.name
     resume = runs.checkpoint_path(run_dir).is_file()
@@ -159,6 +188,8 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
     sanity = mesh_sanity(np.asarray(mres.vertices), np.asarray(mres.faces), scene.kind)
     dropped = int(mres.stats.get("faces_outside_roi", 0))  # unsupervised sheets the mesher cut away
     sanity["outside_roi"] = dropped / max(1, dropped + sanity["faces"])
+    truth = ground_truth_scores(run_dir, scene) if sanity["faces"] else {}
+    total_s = time.perf_counter() - t_all  # a resumed entry counts only this session's part
     test = scene.split_indices("test") or scene.split_indices("train")
     pic = None
     if sanity["faces"]:
@@ -177,7 +208,8 @@ def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
         "views": len(scene.frames), "image": f"{scene.frames[0].camera.width}x{scene.frames[0].camera.height}",
         "psnr": r.psnr_test, "psnr_mask": r.psnr_mask, "iters": r.step, "s_per_it": info.get("s_per_it", r.s_per_it),
         "fit_s": float(info.get("train_wall_s", t_fit)),  # training only; a finished run reopened keeps its own
-        "prepare_s": t_prep, "mesh_s": t_mesh, **sanity, "warnings": r.warnings,
+        "prepare_s": t_prep, "mesh_s": t_mesh, **sanity, **truth, "total_s": total_s, "resumed": resume,
+        "budget_s": None if c.budget_min is None else 60.0 * c.budget_min, "warnings": r.warnings,
         "picture": None if pic is None else str(pic), "signature": sig, "when": time.strftime("%Y-%m-%d %H:%M"),
     }
     write_json(res_path, result)
@@ -199,15 +231,27 @@ def _row(r: dict[str, Any]) -> list[str]:
     from ..report.markdown import fmt
 
     if r.get("not_run"):
-        return [r["name"]] + ["not run"] + [""] * 9
+        return [r["name"]] + ["not run"] + [""] * (len(HEADERS) - 2)
     psnr = fmt(r["psnr"], 2) + ("" if r.get("psnr_mask") is None else f" ({r['psnr_mask']:.2f})")
     return [r["name"], r["kind"] + (", masks" if r["masks"] else ""), r["background"], r["image"], psnr,
+            fmt(r.get("f1@0.01"), 3) if r.get("f1@0.01") is not None else "",
             f"{r['largest_component']:.1%}", f"{r['outside_roi']:.1%}", f"{r['faces']:,}", fmt(r["s_per_it"], 3),
-            f"{r['fit_s'] / 60:.1f} min", str(len(r.get("warnings", [])))]
+            f"{r['fit_s'] / 60:.1f} min", _total(r), str(len(r.get("warnings", [])))]
 
 
-HEADERS = ["capture", "kind", "background", "images", "held-out PSNR (in masks)", "largest component",
-           "cut outside ROI", "faces", "s/it", "fit", "warnings"]
+def _total(r: dict[str, Any]) -> str:
+    """Scene to scores, against the entry's target where it has one."""
+    if r.get("total_s") is None:
+        return ""
+    cell = f"{r['total_s'] / 60:.1f} min"
+    if r.get("budget_s"):
+        held = "resumed" if r.get("resumed") else ("within" if r["total_s"] <= r["budget_s"] else "over")
+        cell += f" ({held} {r['budget_s'] / 60:g})"
+    return cell
+
+
+HEADERS = ["capture", "kind", "background", "images", "held-out PSNR (in masks)", "F1@0.01 (own mesh)",
+           "largest component", "cut outside ROI", "faces", "s/it", "fit", "total", "warnings"]
 
 
 def rich_table(results: list[dict[str, Any]]):

@@ -381,3 +381,30 @@ def test_bench_real_entry_end_to_end(unmasked, tmp_path, monkeypatch):
     again = real.run_real_bench(cfg)[0]  # cached: same numbers, nothing re-run
     assert again == json.loads((tmp_path / "b" / "results" / "tiny.json").read_text())
     assert "tiny" in real.markdown_section([again], "neudon bench real")
+
+
+@pytest.mark.e2e
+def test_bench_real_builtin_entry_scores_its_own_mesh(tmp_path, monkeypatch):
+    """The synthetic reference entry needs no shared data, scores F1 against its own mesh and says whether
+    it held its time target (here an impossible one, so the table must say "over")."""
+    from neudon_core.bench import real
+
+    cap = real.Capture("tiny_demo", "", "builtin", kind="object", masks=False, budget_min=1e-6, views=6, size=32)
+    monkeypatch.setattr(real, "CAPTURES", real.CAPTURES + (cap,))
+    monkeypatch.setattr(real, "NAMES", real.NAMES + ("tiny_demo",))
+    cfg = real.RealBenchConfig(captures=("tiny_demo",), data=tmp_path / "no-data", out=tmp_path / "b", iters=12,
+                               res=32, overrides=TINY)
+    r = real.run_real_bench(cfg)[0]
+    assert r["masks"] is False and r["background"] != "none"
+    assert 0.0 <= r["f1@0.01"] <= 1.0 and r["chamfer"] > 0
+    assert r["total_s"] >= r["fit_s"] > 0 and r["budget_s"] == pytest.approx(6e-5)
+    md = real.markdown_section([r], "neudon bench real")
+    assert "(over 1e-06)" in md
+
+
+def test_demo_nomask_is_a_bench_real_entry():
+    from neudon_core.bench import real
+
+    c = real.capture("demo_nomask")
+    assert c.reader == "builtin" and c.masks is False and c.budget_min == 15.0
+    assert "demo_nomask" in real.NAMES
