@@ -142,7 +142,10 @@ def ground_truth_scores(run_dir: Path, scene) -> dict[str, Any]:
 
 
 def _signature(cfg: RealBenchConfig, tcfg, c: Capture) -> dict[str, Any]:
-    return {"capture": asdict(c), "config": tcfg.to_dict(), "res": cfg.res}
+    # What made the numbers: a time target does not, and the builtin size fields left unset are what entries
+    # cached before those fields existed ran with.
+    cap = {k: v for k, v in asdict(c).items() if k != "budget_min" and not (k in ("views", "size") and v is None)}
+    return {"capture": cap, "config": tcfg.to_dict(), "res": cfg.res}
 
 
 def run_entry(cfg: RealBenchConfig, c: Capture) -> dict[str, Any]:
