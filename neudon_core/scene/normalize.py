@@ -27,6 +27,7 @@ class NormalizeConfig:
     central_frac: float = 0.3  # objects: a point is "central" in a view within this share of the image size of its centre
     central_share: float = 0.5  # objects: keep points central in at least this share of the best point's views
     camera_clearance: float = 0.8  # objects: the sphere's radius is at most this share of the nearest camera's distance
+    frame_roi: bool = True  # unmasked objects in a real surrounding: the sphere holds the photos' frame at its depth
 
 
 def optical_axes(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +127,27 @@ def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: 
     nearest = float(np.linalg.norm(o - center, axis=1).min())
     radius = min(radius, cfg.camera_clearance * nearest)
     return Normalization(center=np.asarray(center, dtype=np.float64), scale=_inv(radius))
+
+
+def frame_radius(cameras: Sequence[Camera], center: np.ndarray) -> float:
+    """Median over the cameras of the half-diagonal of the view at the centre's distance: the sphere that holds
+    each photo's whole frame there."""
+    return float(np.median([np.linalg.norm(c.center - center) * np.hypot(c.width / 2.0 / c.fx, c.height / 2.0 / c.fy)
+                            for c in cameras]))
+
+
+def grow_to_frame(n: Normalization, cameras: Sequence[Camera], cfg: NormalizeConfig) -> Normalization | None:
+    """The object's sphere grown to hold the frame at its depth (cameras kept outside); None if it would not grow.
+
+    Why: without masks whatever the photos show outside the sphere goes to the background model, which sees
+    a desk or a sheet in few views from a narrow angle and does not carry it to the held-out ones; and sparse
+    points often sit on the textured top of an object only (figurine_colmap: the crown and the face), so the
+    sphere fitted to them cuts the rest of the object off (examples/benchmarks.md, 2026-12-22)."""
+    o, _ = optical_axes(cameras)
+    grown = min(frame_radius(cameras, n.center), cfg.camera_clearance * float(np.linalg.norm(o - n.center, axis=1).min()))
+    if not grown > 1.01 / n.scale:
+        return None
+    return Normalization(center=np.asarray(n.center, dtype=np.float64), scale=_inv(grown))
 
 
 def normalize_outdoor(cameras: Sequence[Camera], points: np.ndarray | None, cfg: NormalizeConfig) -> Normalization:

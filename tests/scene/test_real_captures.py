@@ -408,3 +408,34 @@ def test_demo_nomask_is_a_bench_real_entry():
     c = real.capture("demo_nomask")
     assert c.reader == "builtin" and c.masks is False and c.budget_min == 15.0
     assert "demo_nomask" in real.NAMES
+
+
+def test_unmasked_object_in_a_real_surrounding_gets_the_frame_as_its_region(unmasked, tmp_path):
+    """prepare: an unmasked object whose photos show a surrounding gets the sphere that holds the frame at
+    its depth (cameras still outside); on a plain backdrop, or with masks, the fitted sphere stays."""
+    from neudon_core.scene.formats import ReaderOptions, export_transforms, read_scene
+    from neudon_core.scene.normalize import NormalizeConfig, frame_radius
+
+    busy_src = tmp_path / "busy"
+    (busy_src / "images").mkdir(parents=True)
+    busy = _with_busy_border(Scene.load(unmasked), busy_src)  # the images with noisy borders
+    export_transforms(busy, busy_src / "transforms.json")
+    opts = ReaderOptions(kind="object", masks=False)
+    grown = read_scene("transforms", busy_src / "transforms.json", tmp_path / "grown", opts)
+    fixed = read_scene("transforms", busy_src / "transforms.json", tmp_path / "fixed",
+                       ReaderOptions(kind="object", masks=False, normalize=NormalizeConfig(frame_roi=False)))
+    cams = [f.camera for f in grown.frames]
+    r_grown, r_fixed = 1 / grown.normalization.scale, 1 / fixed.normalization.scale
+    nearest = min(np.linalg.norm(c.center - grown.normalization.center) for c in cams)
+    assert r_grown > 1.01 * r_fixed
+    assert r_grown == pytest.approx(min(frame_radius(cams, grown.normalization.center), 0.8 * nearest))
+    assert "frame at its depth" in grown.source["region_of_interest"]
+    src = tmp_path / "white"  # the same capture on its plain white backdrop: not grown
+    (src / "images").mkdir(parents=True)
+    for f in Scene.load(unmasked).frames:
+        (src / f.file).write_bytes((unmasked / f.file).read_bytes())
+    (src / "scene.json").write_text((unmasked / "scene.json").read_text())
+    export_transforms(Scene.load(src, check_files=False), src / "transforms.json")
+    white = read_scene("transforms", src / "transforms.json", tmp_path / "white_out", opts)
+    assert 1 / white.normalization.scale == pytest.approx(r_fixed)
+    assert "region_of_interest" not in white.source

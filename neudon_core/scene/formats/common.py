@@ -189,6 +189,23 @@ def user_normalization(opts: ReaderOptions, given: Normalization | None, kind: s
     return Normalization(center=center, scale=1.0 / radius)
 
 
+def _frame_roi(out: Path, frames: list[Frame], kind: str, n: Normalization, opts: ReaderOptions,
+               src: dict[str, Any]) -> Normalization:
+    """An unmasked object in a real surrounding gets the sphere that holds the photos' frame at its depth
+    (normalize.grow_to_frame); on a plain backdrop the fit's constant background already explains the rest."""
+    from ...train.backgrounds import plain_backdrop  # the same test the fit's background choice makes
+    from ..normalize import grow_to_frame
+
+    plain, _, share = plain_backdrop(Scene(root=Path(out), frames=frames, kind=kind, normalization=n))
+    grown = None if plain else grow_to_frame(n, [f.camera for f in frames], opts.normalize)
+    if grown is None:
+        return n
+    src["region_of_interest"] = (f"sphere around what the views centre on, grown from radius {1.0 / n.scale:.4g} to "
+                                 f"{1.0 / grown.scale:.4g} to hold the photos' frame at its depth (no masks, image "
+                                 f"borders {share:.0%} plain: a real surrounding)")
+    return grown
+
+
 def finish_scene(
     out: Path,
     frames: list[Frame],
@@ -227,6 +244,8 @@ def finish_scene(
             points = triangulate_posed(Path(out), frames)  # a room's extent is not in its cameras
             src["points_from"] = "triangulated from the known poses (scene.triangulate)"
         normalization = compute_normalization(kind, [f.camera for f in frames], points, opts.normalize)
+        if kind == "object" and opts.normalize.frame_roi and all(f.mask is None for f in frames):
+            normalization = _frame_roi(out, frames, kind, normalization, opts, src)
     points_rel = None
     if points is not None:
         src.setdefault("num_points", int(len(points)))
