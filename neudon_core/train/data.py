@@ -65,7 +65,7 @@ class RaySource:
         """Masked objects: the colour behind the object (median of the masked-out pixels), and whether the
         masked-out pixels show that one colour (DTU does not: a white table, and a dark lab above it in
         some views; fitting those to one colour fights the mask loss)."""
-        from .backgrounds import PLAIN_SHARE, PLAIN_TOL
+        from ..scene.backdrop import PLAIN_SHARE, PLAIN_TOL
 
         if self.mask is None or self.scene.kind != "object":
             return None, False

@@ -13,7 +13,8 @@ from neudon_core.fields.fieldset import FieldSet, bound_variance, variance_cap
 from neudon_core.render.renderer import RenderOutput
 from neudon_core.scene.model import Scene
 from neudon_core.train import fit, resolve_config
-from neudon_core.train.backgrounds import choose_background, plain_backdrop
+from neudon_core.scene.backdrop import plain_backdrop
+from neudon_core.train.backgrounds import choose_background
 from neudon_core.train.health import HealthCheck, HealthConfig
 from neudon_core.train.trainer import Trainer, downscale_factor
 

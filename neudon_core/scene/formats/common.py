@@ -193,7 +193,7 @@ def _frame_roi(out: Path, frames: list[Frame], kind: str, n: Normalization, opts
                src: dict[str, Any]) -> Normalization:
     """An unmasked object in a real surrounding gets the sphere that holds the photos' frame at its depth
     (normalize.grow_to_frame); on a plain backdrop the fit's constant background already explains the rest."""
-    from ...train.backgrounds import plain_backdrop  # the same test the fit's background choice makes
+    from ..backdrop import plain_backdrop  # the same test the fit's background choice makes
     from ..normalize import grow_to_frame
 
     plain, _, share = plain_backdrop(Scene(root=Path(out), frames=frames, kind=kind, normalization=n))
