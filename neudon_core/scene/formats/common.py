@@ -196,7 +196,10 @@ def _frame_roi(out: Path, frames: list[Frame], kind: str, n: Normalization, opts
     from ..backdrop import plain_backdrop  # the same test the fit's background choice makes
     from ..normalize import grow_to_frame
 
-    plain, _, share = plain_backdrop(Scene(root=Path(out), frames=frames, kind=kind, normalization=n))
+    probe = Scene(root=Path(out), frames=frames, kind=kind, normalization=n)
+    if not probe.split_indices("train"):
+        return n  # nothing to look at; the scene's validation names the problem
+    plain, _, share = plain_backdrop(probe)
     grown = None if plain else grow_to_frame(n, [f.camera for f in frames], opts.normalize)
     if grown is None:
         return n
