@@ -90,22 +90,18 @@ def prepare_capture(c: Capture, data: Path, out: Path) -> tuple[Path, float]:
     scene_dir = out / "scenes" / c.name
     if (scene_dir / "scene.json").is_file():
         return scene_dir, 0.0
-    if c.reader == "builtin":
-        from ..synthetic.scenes import generate_scene
-
-        t = time.perf_counter()
-        if scene_dir.exists():
-            shutil.rmtree(scene_dir)
-        generate_scene(scene_dir, c.kind or "object", c.views, c.size, c.size, progress=False, masks=c.masks)
-        return scene_dir, time.perf_counter() - t
     src = data / c.folder / c.path
-    if not src.exists():
+    if c.reader != "builtin" and not src.exists():
         raise InputError(f"{src}: capture {c.name!r} not found (is --data the shared data folder?)")
     if scene_dir.exists():
         shutil.rmtree(scene_dir)  # a half-written scene of ours from an interrupted prepare
     t = time.perf_counter()
     opts = ReaderOptions(kind=c.kind, masks=c.masks)
-    if c.reader == "sfm":
+    if c.reader == "builtin":
+        from ..synthetic.scenes import generate_scene
+
+        generate_scene(scene_dir, c.kind or "object", c.views, c.size, c.size, progress=False, masks=c.masks)
+    elif c.reader == "sfm":
         from ..sfm.prepare import SfmConfig, prepare
 
         prepare(src, scene_dir, SfmConfig(), opts)

@@ -123,10 +123,14 @@ def normalize_object(cameras: Sequence[Camera], points: np.ndarray | None, cfg: 
     if center is None or not radius or radius <= 0:
         n = _orbit_normalization(cameras, points, cfg, "nearest", cfg.object_percentile)
         center, radius = n.center, 1.0 / n.scale
-    o, _ = optical_axes(cameras)
-    nearest = float(np.linalg.norm(o - center, axis=1).min())
-    radius = min(radius, cfg.camera_clearance * nearest)
+    radius = min(radius, _clearance(cameras, center, cfg))
     return Normalization(center=np.asarray(center, dtype=np.float64), scale=_inv(radius))
+
+
+def _clearance(cameras: Sequence[Camera], center: np.ndarray, cfg: NormalizeConfig) -> float:
+    """The largest object radius that keeps every camera outside the sphere by the configured margin."""
+    o, _ = optical_axes(cameras)
+    return cfg.camera_clearance * float(np.linalg.norm(o - center, axis=1).min())
 
 
 def frame_radius(cameras: Sequence[Camera], center: np.ndarray) -> float:
@@ -143,8 +147,7 @@ def grow_to_frame(n: Normalization, cameras: Sequence[Camera], cfg: NormalizeCon
     a desk or a sheet in few views from a narrow angle and does not carry it to the held-out ones; and sparse
     points often sit on the textured top of an object only (figurine_colmap: the crown and the face), so the
     sphere fitted to them cuts the rest of the object off (examples/benchmarks.md, 2026-12-22)."""
-    o, _ = optical_axes(cameras)
-    grown = min(frame_radius(cameras, n.center), cfg.camera_clearance * float(np.linalg.norm(o - n.center, axis=1).min()))
+    grown = min(frame_radius(cameras, n.center), _clearance(cameras, n.center, cfg))
     if not grown > 1.01 / n.scale:
         return None
     return Normalization(center=np.asarray(n.center, dtype=np.float64), scale=_inv(grown))
