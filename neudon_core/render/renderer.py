@@ -134,25 +134,60 @@ def _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb,
 MC_WEIGHT_MIN = 1e-3  # per-draw colours only for samples some draw weights above this (examples/design-notes.md)
 
 
+
+def proposal_edges(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor, training: bool,
+                   pc) -> tuple[torch.Tensor, list]:
+    """The final samples' interval edges (R, n_final + 1) from the proposal fields (Mip-NeRF 360), and each
+    level's (edges, weights) for the interlevel loss; uniform edges where there are no proposals."""
+    if len(fields.proposals) == 0:
+        return uniform_edges(near, far, pc.n_final, training), []
+    R = o.shape[0]
+    edges = uniform_edges(near, far, pc.samples[0], training)
+    prop_hist = []
+    for lvl, prop in enumerate(fields.proposals):
+        mids = 0.5 * (edges[:, 1:] + edges[:, :-1])
+        x = o[:, None] + d[:, None] * mids[..., None]
+        sig = prop(x.reshape(-1, 3)).reshape(R, -1)
+        w, _ = weights_from_alpha(alpha_from_density(sig, edges[:, 1:] - edges[:, :-1]))
+        prop_hist.append((edges, w))
+        n_next = pc.samples[lvl + 1] if lvl + 1 < len(pc.samples) else pc.n_final
+        edges = sample_pdf(edges, w, n_next, training)
+    return edges, prop_hist
+
+
+def background_colour(fields, o: torch.Tensor, d: torch.Tensor, far: torch.Tensor, training: bool,
+                      cfg) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """The colour behind the region of interest (R, 3) from the scene's background model (a learned constant, or
+    NeRF++ sampled linearly in disparity past `far`), and NeRF++'s distortion loss; (None, None) without one."""
+    if fields.background is None:
+        return None, None
+    R = o.shape[0]
+    if hasattr(fields.background, "color"):
+        return fields.background.color().expand(R, 3), None
+    disp = torch.linspace(1.0, 1e-3, cfg.render.n_bg + 1, device=o.device, dtype=o.dtype)
+    if training:
+        disp = disp + (torch.rand(R, cfg.render.n_bg + 1, device=o.device) - 0.5) * (1.0 / cfg.render.n_bg) * 0.5
+        disp = disp.clamp(1e-3, 1.0)
+    else:
+        disp = disp[None].expand(R, -1)
+    tb = far[:, None] / disp
+    bm = 0.5 * (tb[:, 1:] + tb[:, :-1])
+    xb = (o[:, None] + d[:, None] * bm[..., None]).reshape(-1, 3)
+    nb = bm.shape[1]
+    sb, cb = fields.background(xb, d[:, None].expand(R, nb, 3).reshape(-1, 3))
+    wb, _ = weights_from_alpha(alpha_from_density(sb.reshape(R, nb), tb[:, 1:] - tb[:, :-1]))
+    bg = (wb[..., None] * cb.reshape(R, nb, 3)).sum(1)
+    bg_distortion = None
+    if training and cfg.loss.bg_distortion > 0:  # over 1 - disparity in [0, 1): near and far count alike
+        bg_distortion = distortion_loss(1.0 - disp, wb)
+    return bg, bg_distortion
+
+
 def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor,
                 image_ids: torch.Tensor | None, st: RenderState, cfg, bg_color: torch.Tensor | None = None) -> RenderOutput:
     R = o.shape[0]
     pc = cfg.proposal
-    # ---- proposal sampling ------------------------------------------------------------------
-    if len(fields.proposals) > 0:
-        edges = uniform_edges(near, far, pc.samples[0], st.training)
-        prop_hist = []
-        for lvl, prop in enumerate(fields.proposals):
-            mids = 0.5 * (edges[:, 1:] + edges[:, :-1])
-            x = o[:, None] + d[:, None] * mids[..., None]
-            sig = prop(x.reshape(-1, 3)).reshape(R, -1)
-            w, _ = weights_from_alpha(alpha_from_density(sig, edges[:, 1:] - edges[:, :-1]))
-            prop_hist.append((edges, w))
-            n_next = pc.samples[lvl + 1] if lvl + 1 < len(pc.samples) else pc.n_final
-            edges = sample_pdf(edges, w, n_next, st.training)
-    else:
-        edges = uniform_edges(near, far, pc.n_final, st.training)
-        prop_hist = []
+    edges, prop_hist = proposal_edges(fields, o, d, near, far, st.training, pc)
     mids = 0.5 * (edges[:, 1:] + edges[:, :-1])
     delta = edges[:, 1:] - edges[:, :-1]
     S = mids.shape[1]
@@ -179,29 +214,10 @@ def render_rays(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, fa
     color = (w[..., None] * rgbR).sum(1)
 
     # ---- background -----------------------------------------------------------------------------
-    bg = None
-    bg_distortion = None
-    if fields.background is not None and hasattr(fields.background, "color"):
-        bg = fields.background.color().expand(R, 3)
-    elif fields.background is not None:
-        disp = torch.linspace(1.0, 1e-3, cfg.render.n_bg + 1, device=o.device, dtype=o.dtype)
-        if st.training:
-            disp = disp + (torch.rand(R, cfg.render.n_bg + 1, device=o.device) - 0.5) * (1.0 / cfg.render.n_bg) * 0.5
-            disp = disp.clamp(1e-3, 1.0)
-        else:
-            disp = disp[None].expand(R, -1)
-        tb = far[:, None] / disp
-        bm = 0.5 * (tb[:, 1:] + tb[:, :-1])
-        xb = (o[:, None] + d[:, None] * bm[..., None]).reshape(-1, 3)
-        nb = bm.shape[1]
-        sb, cb = fields.background(xb, d[:, None].expand(R, nb, 3).reshape(-1, 3))
-        wb, _ = weights_from_alpha(alpha_from_density(sb.reshape(R, nb), tb[:, 1:] - tb[:, :-1]))
-        bg = (wb[..., None] * cb.reshape(R, nb, 3)).sum(1)
-        if st.training and cfg.loss.bg_distortion > 0:  # over 1 - disparity in [0, 1): near and far count alike
-            bg_distortion = distortion_loss(1.0 - disp, wb)
-    elif bg_color is not None:
+    bg, bg_distortion = background_colour(fields, o, d, far, st.training, cfg)
+    if bg is None and bg_color is not None:
         bg = bg_color.expand(R, 3)
-    elif cfg.render.indoor_far == "last" and fields.scene_kind == "indoor":
+    elif bg is None and cfg.render.indoor_far == "last" and fields.scene_kind == "indoor":
         # a closed room: what a ray has left at the region's face is the wall it is in, not black; with black
         # a wall just inside the face renders darker than its photos and walks toward the cameras for opacity
         bg = rgbR[:, -1]
