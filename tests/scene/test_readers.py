@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from helpers import shared_data
+from helpers import shared_data, write_dtu_scan
 from neudon_core.scene import Scene
 from neudon_core.scene.conventions import opengl_to_opencv
 from neudon_core.scene.formats import ReaderOptions, read_scene
@@ -104,3 +104,13 @@ def test_fox_transforms_undistorted(tmp_path):
     for f in scene.frames:
         uv, z = f.camera.project(ctr[None])
         assert z[0] > 0 and 0 <= uv[0, 0] < f.camera.width and 0 <= uv[0, 1] < f.camera.height
+
+
+def test_dtu_says_its_region_comes_from_the_scale_mat(tmp_path):
+    """prepare's summary reads source["region_of_interest"]; without it a DTU scene claimed its sphere was
+    fitted where the optical axes meet."""
+    scene = read_scene("dtu", write_dtu_scan(tmp_path / "scan"), tmp_path / "s")
+    assert "scale_mat_0" in Scene.load(tmp_path / "s").source["region_of_interest"]
+    user = read_scene("dtu", write_dtu_scan(tmp_path / "scan2"), tmp_path / "u", ReaderOptions(radius=2.0))
+    assert user.source["region_of_interest"] == "set by the user (--center / --radius)"
+    assert scene.normalization.scale != user.normalization.scale

@@ -119,7 +119,9 @@ def read_dtu(path: Path, out: Path, opts: ReaderOptions | None = None) -> Scene:
         _, z = f.camera.project(norm.center[None])
         if z[0] <= 0:
             raise InputError(f"{npz}: world_mat_{i} puts the scene centre behind the camera")
-    src = {"reader": "dtu", "path": str(path.resolve()), "cameras": npz.name}
+    src = {"reader": "dtu", "path": str(path.resolve()), "cameras": npz.name,
+           "region_of_interest": f"the unit sphere of {npz.name}'s scale_mat_0 (radius {1.0 / norm.scale:.4g} world "
+                                 "units), as NeuS and IDR"}
     # One fixed lighting for every image of a scan (the lab's lights, one setting): per-image appearance codes
     # have nothing to model, and held-out views render with their mean (examples/benchmarks.md, 2026-12-21).
     return finish_scene(out, frames, opts.scene_kind("object"), opts, normalization=norm, source=src,
