@@ -24,11 +24,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         set_: List[str] = typer.Option([], "--set", show_default='none', help="config override (key=value), as for fit"),
         device: Optional[str] = typer.Option(None, "--device", show_default='auto'),
     ) -> None:
-        import numpy as np
         from rich.table import Table
 
         from neudon_core.atomic import write_json, write_with
-        from neudon_core.bench.radiance import fit_reference
+        from neudon_core.bench.radiance import fit_reference, stack_pictures
         from neudon_core.device import pick_device
         from neudon_core.method.config import resolve_config
         from neudon_core.progress import make_progress
@@ -58,7 +57,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         if res.pictures:
             import cv2
 
-            pic = np.concatenate(res.pictures, 0)[..., ::-1]  # photo | render, one held-out view a row
+            pic = stack_pictures(res.pictures)[..., ::-1]  # photo | render, one held-out view a row
             write_with(out / "nerf.png", lambda p: cv2.imwrite(str(p), pic))
         console.print(f"wrote {out / 'nerf.json'}" + (f" and {out / 'nerf.png'}" if res.pictures else ""))
 

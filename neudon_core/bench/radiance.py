@@ -195,3 +195,9 @@ def _held_out(tr, nerf, fields, cfg, device) -> tuple[list[dict], list[np.ndarra
         views.append(v)
         pics.append((np.concatenate([g, img], 1) * 255).round().astype(np.uint8))
     return views, pics
+
+
+def stack_pictures(pictures: list[np.ndarray]) -> np.ndarray:
+    """One (photo | render) row per view, rows padded black to the widest (SfM gives each image its own size)."""
+    w = max(p.shape[1] for p in pictures)
+    return np.concatenate([np.pad(p, ((0, 0), (0, w - p.shape[1]), (0, 0))) for p in pictures], 0)

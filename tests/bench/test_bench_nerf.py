@@ -36,3 +36,12 @@ def test_the_command_writes_its_json_and_picture(tiny_scene, tmp_path, monkeypat
     assert info["iters"] == 3 and len(info["views"]) == 2 and info["overrides"] == ["train.rays=64"]
     assert (out / "nerf.png").stat().st_size > 0
     assert "held-out PSNR" in text
+
+
+def test_pictures_of_views_of_different_sizes_stack():
+    import numpy as np
+
+    from neudon_core.bench.radiance import stack_pictures
+
+    pic = stack_pictures([np.full((4, 10, 3), 9, np.uint8), np.full((3, 8, 3), 7, np.uint8)])
+    assert pic.shape == (7, 10, 3) and (pic[4:, 8:] == 0).all() and (pic[4:, :8] == 7).all()
