@@ -2,9 +2,9 @@
 
 Why: a held-out PSNR bar for a real capture only means something next to what a radiance field reaches on the
 same photos. A density field has no surface constraint (no eikonal term, no scale bound), so on the same rays,
-samples, grid, background model, schedule and held-out views it is the usual upper reference for an SDF's
-novel-view PSNR (NeuS, Neuralangelo and NeuRodin all report below their NeRF baselines). Where the SDF fit
-trails it, the method is the limit; where both sit at one value, the capture is (few views of the backdrop).
+samples, grid, background model, schedule and held-out views it is the reference for an SDF's novel-view
+PSNR where the photos cover the scene (on DTU it matches the SDF fit within 0.25 dB, examples/benchmarks.md).
+Where the SDF fit trails it, the method is the limit; where the reference does no better, the capture is.
 It reuses the run's data, proposal fields and background model (a `Trainer` on the same config) and replaces
 the SDF and its losses with a nerfacto-style density: trunc-exp density from the hash grid, a colour head on
 the grid's features and the view direction, MSE, the proposals' interlevel loss and Mip-NeRF 360's
