@@ -32,6 +32,8 @@ from ..progress import make_progress
 
 # the 8 child / corner offsets of a cell
 SNAP = 1e-5  # grid units; below float32 resolution of a block-local coordinate
+# |f| below NUDGE x the voxel size is moved out to it (sign kept, 0 counts as inside): see _nudge_zeros
+NUDGE = 5e-5
 OFF8 = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)
 
 
@@ -401,7 +403,7 @@ def _mesh_block(b, ev, grid, cfg: MeshConfig, band: _Band, parts: _BlockParts, r
     if not (vals.min() <= 0.0 < vals.max()):  # scikit-image counts f == 0 as inside
         return
     vol = np.ones(vol_shape, dtype=np.float32)
-    vol[need] = vals
+    vol[need] = _nudge_zeros(vals, NUDGE * float(grid.h.min()))
     del need, vals, pidx
     try:
         v, fcs, _, _ = marching_cubes(vol, 0.0, mask=mask, allow_degenerate=True)
@@ -415,6 +417,21 @@ def _mesh_block(b, ev, grid, cfg: MeshConfig, band: _Band, parts: _BlockParts, r
         parts.verts.append(v + origin[None, :])
         parts.faces.append(fcs.astype(np.int64) + parts.n_v)
         parts.n_v += len(v)
+
+
+def _nudge_zeros(vals: np.ndarray, eps: float) -> np.ndarray:
+    """SDF samples within eps of 0 set to -eps (f <= 0, inside, as scikit-image counts them) or +eps.
+
+    Why: a sample a hair off zero puts the vertices of every edge crossing at it within float32 resolution of
+    the grid point; they then lose the edge they lie on (_edge_keys snaps them onto the point) and merge into
+    one vertex, which can join two sheets along an edge (non-manifold edges, duplicate faces: seen on a trained
+    room at 512^3). Kept eps away, every vertex sits at least ~eps / |f1 - f0| of its edge from either end, and
+    no vertex moves by more than about NUDGE of a voxel. Seam samples get the same value in both blocks."""
+    small = np.abs(vals) < eps
+    if small.any():
+        vals = vals.copy()
+        vals[small] = np.where(vals[small] > 0, eps, -eps)
+    return vals
 
 
 def _merge_seams(parts: _BlockParts, grid) -> tuple[np.ndarray, np.ndarray]:

@@ -135,3 +135,24 @@ def test_a_resolution_too_large_for_memory_is_refused_before_work(monkeypatch):
         extract_mesh(SphereSDF(0.5), res=100_000, colors=False, uncertainty=False, progress=False)
     with pytest.raises(ConfigError, match=r"--res 4096: a mesh of about \d+M vertices needs"):
         extract_mesh(SphereSDF(0.5), res=4096, colors=False, uncertainty=False, progress=False)
+
+
+def test_samples_a_hair_off_zero_keep_the_mesh_manifold():
+    """A trained SDF's float32 samples can sit ~1e-9 from zero: the vertices of every edge crossing there then
+    fall within float32 resolution of the grid point, and merging them made non-manifold edges and duplicate
+    faces (a room at 512^3; `neudon eval` refuses such a mesh)."""
+    from neudon_core.evaluate.surfaces import count_non_manifold_edges
+
+    res = 96
+    q = 0.37 * 2.0 / res
+
+    def f(x):
+        g = torch.round((x.norm(dim=-1) - 0.61 + 0.05 * torch.sin(9 * x[:, 0]) * torch.sin(7 * x[:, 1])) / q) * q
+        side = torch.sign(torch.sin(1e3 * (3.1 * x[:, 0] + 1.7 * x[:, 1] + 2.3 * x[:, 2])))
+        return torch.where(g == 0, 1e-9 * side, g)  # plateaus of zeros, each a hair to either side
+
+    r = extract_mesh(CallableField(f), res=res, block=32, colors=False, uncertainty=False, progress=False)
+    assert len(r.faces) > 10_000
+    assert count_non_manifold_edges(r.faces) == 0
+    assert len(np.unique(np.sort(r.faces, 1), axis=0)) == len(r.faces)  # no face twice
+    assert trimesh.Trimesh(r.vertices, r.faces, process=False).is_watertight
