@@ -134,7 +134,6 @@ def _draw_colors(fields, x, z, normal, grad, st, taps, dirs, ids, eps, w_n, rgb,
 MC_WEIGHT_MIN = 1e-3  # per-draw colours only for samples some draw weights above this (examples/design-notes.md)
 
 
-
 def proposal_edges(fields, o: torch.Tensor, d: torch.Tensor, near: torch.Tensor, far: torch.Tensor, training: bool,
                    pc) -> tuple[torch.Tensor, list]:
     """The final samples' interval edges (R, n_final + 1) from the proposal fields (Mip-NeRF 360), and each
