@@ -13,7 +13,6 @@ distortion loss.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,7 +116,7 @@ class NerfResult:
 
 def fit_reference(scene, cfg, device: torch.device, on_step=None) -> NerfResult:
     """Fit the density field for cfg.train.iters steps on the SDF run's batches and score the held-out views."""
-    from ..train.losses import psnr as batch_psnr
+    from ..train.losses import mask_bce, psnr as batch_psnr
     from ..train.trainer import Trainer, _make_optimizer
 
     tr = Trainer(scene, cfg, device)  # the data, downscale, background, capacity and appearance of a fit
@@ -147,10 +146,8 @@ def fit_reference(scene, cfg, device: torch.device, on_step=None) -> NerfResult:
             loss = loss + cfg.proposal.interlevel_weight * out["interlevel"]
         if out["bg_distortion"] is not None:
             loss = loss + cfg.loss.bg_distortion * out["bg_distortion"]
-        if tr.data.mask is not None and cfg.loss.mask > 0:  # the SDF fit's silhouette term, as a BCE on opacity
-            acc = out["acc"].clamp(1e-4, 1 - 1e-4)
-            m = b["mask"].float()
-            loss = loss - cfg.loss.mask * (m * acc.log() + (1 - m) * (1 - acc).log()).mean()
+        if tr.data.mask is not None and cfg.loss.mask > 0:  # the SDF fit's silhouette term on the opacity
+            loss = loss + cfg.loss.mask * mask_bce(out["acc"], b["mask"])
         opt.zero_grad(set_to_none=True)
         if torch.isfinite(loss):
             loss.backward()
@@ -175,6 +172,8 @@ def fit_reference(scene, cfg, device: torch.device, on_step=None) -> NerfResult:
 @torch.no_grad()
 def _held_out(tr, nerf, fields, cfg, device) -> tuple[list[dict], list[np.ndarray]]:
     """Every held-out view at the SDF evaluation's width (Trainer.evaluate), PSNR as it computes it."""
+    from ..report.heldout_views import psnr
+
     nerf.eval()
     fields.eval()
     views, pics = [], []
@@ -187,11 +186,10 @@ def _held_out(tr, nerf, fields, cfg, device) -> tuple[list[dict], list[np.ndarra
                                 cfg, False, tr.data.bg_color)["rgb"])
         img = torch.cat(parts).reshape(H, W, 3).clamp(0, 1).cpu().numpy()
         g = gt.cpu().numpy()
-        se = ((img - g) ** 2).mean(-1)
-        v = {"frame": i, "name": Path(tr.scene.frames[i].file).name, "psnr": -10 * math.log10(max(se.mean(), 1e-12))}
-        m = tr.view_mask(i, se.shape)
+        v = {"frame": i, "name": Path(tr.scene.frames[i].file).name, "psnr": psnr(img, g)}
+        m = tr.view_mask(i, (H, W))
         if m is not None and m.any():
-            v["psnr_mask"] = -10 * math.log10(max(float(se[m].mean()), 1e-12))
+            v["psnr_mask"] = psnr(img, g, m)
         views.append(v)
         pics.append((np.concatenate([g, img], 1) * 255).round().astype(np.uint8))
     return views, pics
