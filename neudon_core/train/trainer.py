@@ -437,6 +437,13 @@ def downscale_factor(cfg: Config, scene: Scene) -> int:
     return max(1, math.ceil(longest / cfg.train.max_side))
 
 
+def resolve_for_scene(cfg: Config, scene: Scene) -> tuple[str, str, str]:
+    """Settle the config's scene-dependent choices in place, as a run's config.json holds them: the background
+    model, the appearance model and the capacity tier (at the training image size); -> the three reasons."""
+    return (resolve_background(cfg, scene), resolve_appearance(cfg, scene),
+            resolve_capacity(cfg, scene.downscaled(downscale_factor(cfg, scene))))
+
+
 def _make_optimizer(groups, sc) -> torch.optim.Optimizer:
     """LazyAdamW (sparse hash-grid rows updated lazily, dense params exactly AdamW) when present."""
     try:
@@ -610,9 +617,8 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
         if runs.checkpoint_path(run_dir).is_file():
             raise InputError(f"{run_dir}: run folder already has a checkpoint (pass --resume, or choose another folder)")
         _check_no_other_run(run_dir, Path(scene.root))
-    bg_reason = resolve_background(cfg, scene)  # before the config check: a saved run's config is resolved
-    app_reason = resolve_appearance(cfg, scene)
-    cap_reason = resolve_capacity(cfg, scene.downscaled(downscale_factor(cfg, scene)))
+    # before the config check: a saved run's config is resolved
+    bg_reason, app_reason, cap_reason = resolve_for_scene(cfg, scene)
     extended = None
     if resume:
         ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
