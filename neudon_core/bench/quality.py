@@ -232,6 +232,18 @@ def cached_entry(cfg: QualityBenchConfig, e: Entry) -> dict[str, Any] | None:
     return None
 
 
+def _as_run_saves_it(tcfg, scene_dir: Path) -> dict[str, Any]:
+    """The entry's config as `fit` writes it into config.json (its `auto` choices settled for the scene): an
+    unresolved config never equals a saved one, and a finished fit would be refitted."""
+    from ..method.config import Config
+    from ..scene.model import Scene
+    from ..train.trainer import resolve_for_scene
+
+    resolved = Config.from_dict(tcfg.to_dict())
+    resolve_for_scene(resolved, Scene.load(scene_dir))
+    return resolved.to_dict()
+
+
 def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, Any]:
     """One entry, from its cache when the settings match; otherwise fit (resuming) -> mesh -> eval."""
     from ..pipeline import fit_mesh_eval
@@ -246,7 +258,7 @@ def run_entry(cfg: QualityBenchConfig, e: Entry, scene_dir: Path) -> dict[str, A
     run_dir = out / "runs" / e.key
     if (run_dir / runs.CONFIG).is_file():
         try:
-            same = json.loads((run_dir / runs.CONFIG).read_text()) == tcfg.to_dict()
+            same = json.loads((run_dir / runs.CONFIG).read_text()) == _as_run_saves_it(tcfg, scene_dir)
         except json.JSONDecodeError:
             same = False
         if not same or (run_dir / "bench-signature.json").is_file() and json.loads((run_dir / "bench-signature.json").read_text()) != sig:

@@ -30,8 +30,13 @@ def test_tiny_bench_runs_caches_and_rebuilds(tmp_path, capsys):
     # other settings do not reuse the cached entry
     r3 = run_quality_bench(QualityBenchConfig(presets=("baseline",), cached_only=True, **{**base, "res": 48}))
     assert r3["entries"][0].get("missing")
-    # a run folder of other training settings is replaced, and the bench says so
+    # a finished fit whose evaluation never reached the cache (a crash, Ctrl-C) is reused, not refitted: its
+    # config.json holds the config as resolved for the scene (background, appearance, capacity), the entry's not
+    (tmp_path / "bq" / "results" / "room-baseline.json").unlink()
     capsys.readouterr()
+    r_again = run_quality_bench(QualityBenchConfig(presets=("baseline",), **base))
+    assert r_again["entries"][0]["fit"].get("reused") and "a run of other settings" not in capsys.readouterr().err
+    # a run folder of other training settings is replaced, and the bench says so
     r4 = run_quality_bench(QualityBenchConfig(presets=("baseline",), **{**base, "iters": 10}))
     assert not r4["entries"][0]["cached"] and r4["entries"][0]["fit"]["step"] == 10
     assert "a run of other settings" in capsys.readouterr().err  # the console writes to stderr
