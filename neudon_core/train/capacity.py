@@ -8,8 +8,10 @@ grid spans 2 normalised units, a pixel there spans distance / focal, so the leve
 switch and gained 1.3 and 0.8 dB; fox (~356) and figurine (~343) stay below it, and forced onto the tier one
 gained 0.6 dB and the other lost 0.5; on the 160 px synthetic object (~150) the tier made the normals bumpy
 (F1@0.01 0.99 -> 0.90): nothing in its photos holds the finer cells still (examples/benchmarks.md, "Capacity
-from the cameras"). Rooms keep the profile: their cameras stand inside the region, so a footprint at its
-centre says little about the walls.
+from the cameras"). Rooms get the tier whatever their cameras: they stand inside the region, so a footprint
+at its centre says little about the walls, and measured, the tier lowered `baseline`'s Chamfer on both rooms
+over three seeds (the realistic room 0.0767 -> 0.0631, icl_livingroom1 0.0355 -> 0.0335) at ~1.4x the step
+(examples/benchmarks.md, "The finer tier for rooms").
 """
 
 from __future__ import annotations
@@ -49,13 +51,15 @@ def resolve_capacity(cfg, scene: Scene) -> str:
     if not tier:
         return f"the profile's (profile {cfg.profile} has no finer tier)"
     if scene.kind == "indoor":
-        return "the profile's (a room: the cameras stand inside the region)"
-    level = pixel_level(scene)
-    if level < TIER_AT * finest:
-        return f"the profile's (one cell per pixel at the centre needs a finest level of {level:.0f}; it has {finest})"
+        why = "a room: its walls stand at every depth from the cameras inside it"
+    else:
+        level = pixel_level(scene)
+        if level < TIER_AT * finest:
+            return f"the profile's (one cell per pixel at the centre needs a finest level of {level:.0f}; it has {finest})"
+        why = f"one cell per pixel at the centre needs a finest level of {level:.0f}; the profile has {finest}"
     _apply_variant(cfg, list(tier.items()), f"train.capacity tier of profile {cfg.profile}")
     cfg.train.capacity = "fine"
-    return f"the finer tier (one cell per pixel at the centre needs a finest level of {level:.0f}; the profile has {finest})"
+    return f"the finer tier ({why})"
 
 
 def describe(cfg) -> str:

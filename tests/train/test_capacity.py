@@ -50,11 +50,14 @@ def test_an_object_seen_finer_than_the_profile_gets_the_finer_tier_and_a_coarse_
     assert fine.to_dict() == before
 
 
-def test_rooms_keep_the_profile(tiny_scene):
+def test_rooms_get_the_finer_tier_whatever_their_cameras(tiny_scene):
     s = Scene.load(tiny_scene)
-    cfg = resolve_config("neudonatello", "cpu", 4)
-    assert "room" in resolve_capacity(cfg, _zoomed(s, 4 * 256 / pixel_level(s), kind="indoor"))
-    assert cfg.train.capacity == "fixed" and cfg.grid.finest_res == 256
+    for k in (0.5, 4.0):  # coarse or fine pixels at the centre: a room's walls are elsewhere
+        cfg = resolve_config("neudonatello", "cpu", 4)
+        assert "room" in resolve_capacity(cfg, _zoomed(s, k * 256 / pixel_level(s), kind="indoor"))
+        assert cfg.train.capacity == "fine" and _values(cfg) == TIER
+    cfg = resolve_config("neudonatello", "cpu", 4, ["train.capacity=fixed"])
+    assert resolve_capacity(cfg, _zoomed(s, 1.0, kind="indoor")) == "" and cfg.grid.finest_res == 256
 
 
 def test_a_grid_the_user_sets_is_not_rechosen_and_fine_by_name_keeps_it():
