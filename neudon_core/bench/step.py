@@ -80,15 +80,21 @@ def run_isolated(scene_dir: str, preset: str, profile: str, steps: int, override
     raise RuntimeError(f"bench step {preset}/{profile} failed: {tail[0]}")
 
 
+def builtin_scene(workdir: Path) -> str:
+    """The small object `bench step` and `bench parity` run on (12 views, 96x96), made once in `workdir`."""
+    from ..synthetic.scenes import generate_scene
+
+    scene_dir = str(Path(workdir) / "bench_scene")
+    if not (Path(scene_dir) / "scene.json").is_file():
+        generate_scene(scene_dir, kind="object", n_views=12, width=96, height=96, progress=False)
+    return scene_dir
+
+
 def bench_step(scene_dir: str | None, presets: list[str], profiles: list[str], steps: int, overrides: list[str],
                device: str | None, workdir: Path) -> dict[str, Any]:
     """All (profile, preset) timings plus the overhead ratio of each preset over the first one."""
     if scene_dir is None:
-        from ..synthetic.scenes import generate_scene
-
-        scene_dir = str(workdir / "bench_scene")
-        if not (Path(scene_dir) / "scene.json").is_file():
-            generate_scene(scene_dir, kind="object", n_views=12, width=96, height=96, progress=False)
+        scene_dir = builtin_scene(workdir)
     rows = []
     for profile in profiles:
         for preset in presets:
