@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# The prepared GPU check: CUDA correctness and speed of the training step and of mesh extraction (issue 16,
+# acceptance 2: `neudonatello` / `baseline` s/it at the paper profile). Run examples/device/prepare.sh here
+# first, then on the device machine, from the repository root:
+#     run(command="bash examples/device/check.sh", carry=[".device"], timeout_s=580)
+# About 8 minutes on one H100 in all (estimated; each part has its own time limit). PARTS selects parts
+# for a rerun, e.g. PARTS=step,mesh. Everything lands in $OUT: log.txt, step.json, parity.json, fit.json,
+# mesh.json (the device tool brings back at most 8 files). DEVICE, MESH_RES and FIT_ARGS exist for a dry run
+# on a CPU: DEVICE=cpu MESH_RES=256 FIT_ARGS="--iters 40" bash examples/device/check.sh
+set -uo pipefail
+OUT=${OUT:-device-out}
+mkdir -p "$OUT"
+PARTS=${PARTS:-env,tests,step,parity,fit,mesh}
+DEVICE=${DEVICE:-cuda} MESH_RES=${MESH_RES:-2048} FIT_ARGS=${FIT_ARGS:-}
+SCENE=$PWD/.device/bench_scene
+FIT_SCENE=$PWD/.device/demo_nomask
+RUN=${TMPDIR:-/tmp}/neudon-device-run
+export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" NEUDON_PARITY_SCENE=$SCENE
+log=$OUT/log.txt
+NEUDON=(python3 -c "from neudon_cli.app import main; main()")  # no console script without a pip install there
+has() { [[ ",$PARTS," == *",$1,"* ]]; }
+part() { echo "== $1 ($(date +%T))" | tee -a "$log"; }
+if [[ ! -f $SCENE/scene.json || ! -f $FIT_SCENE/scene.json ]]; then
+    echo "no .device/ scenes: run examples/device/prepare.sh first and carry .device" | tee -a "$log"
+    exit 2
+fi
+if has env; then
+    part env
+    { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+      python3 -c "import torch, numba; print('torch', torch.__version__, 'cuda', torch.version.cuda, \
+'available', torch.cuda.is_available(), 'numba', numba.__version__)"
+      nproc; git log -1 --format='commit %h %s' 2>/dev/null; } 2>&1 | tee -a "$log"
+fi
+if has tests; then  # the CUDA tests of the suite (they skip without CUDA, so CI never runs them)
+    part tests
+    timeout 240 python3 -m pytest -q -p no:cacheprovider tests/fields/test_encoding.py \
+        tests/bench/test_bench_parity.py -k cuda -rs 2>&1 | tail -n 15 | tee -a "$log"
+fi
+if has step; then  # acceptance 2: the ratio at the paper profile, the cpu profile's beside it
+    part step
+    timeout 240 "${NEUDON[@]}" bench step --scene "$SCENE" --profiles cpu,paper --presets baseline,neudonatello \
+        --steps 10 --device "$DEVICE" -o "$OUT/step.json" 2>&1 | tail -n 14 | tee -a "$log"
+fi
+if has parity; then  # the paper profile's step on CUDA against the CPU kernels, from the same weights
+    part parity
+    timeout 240 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles cpu,paper --warm 10 --device "$DEVICE" \
+        -o "$OUT/parity.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
+fi
+if has fit; then  # a whole default fit on CUDA (cpu profile): compare with the CPU's 34.74 dB (benchmarks.md)
+    part fit
+    rm -rf "$RUN"
+    timeout -s INT 300 "${NEUDON[@]}" fit "$FIT_SCENE" -o "$RUN" --profile cpu --device "$DEVICE" --no-tensorboard \
+        $FIT_ARGS 2>&1 | tail -n 12 | tee -a "$log"
+    [[ -f $RUN/run.json ]] && cp "$RUN/run.json" "$OUT/fit.json"
+fi
+if has mesh; then  # narrow-band marching cubes at 2048^3 on CUDA, of the fitted run (or an analytic field)
+    part mesh
+    if [[ -f $RUN/run.json ]]; then src=(--run "$RUN"); else src=(--field sphere); fi
+    timeout 200 "${NEUDON[@]}" bench mesh "${src[@]}" --res "$MESH_RES" --compare-res 256 --device "$DEVICE" -o "$OUT/mesh.json" \
+        2>&1 | tail -n 22 | tee -a "$log"
+fi
+part done
