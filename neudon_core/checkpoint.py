@@ -15,16 +15,21 @@ from .method.config import RESUME_FREE, Config, config_diff
 
 
 def rng_state() -> dict[str, Any]:
+    """The CPU generator's state, and the CUDA generators' where CUDA is in use (asking for them otherwise would
+    start CUDA on every visible GPU of a CPU run)."""
     st: dict[str, Any] = {"torch": torch.get_rng_state()}
-    if torch.cuda.is_available():
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
         st["cuda"] = torch.cuda.get_rng_state_all()
     return st
 
 
 def set_rng_state(st: dict[str, Any]) -> None:
-    torch.set_rng_state(st["torch"])
+    """States are CPU byte tensors whatever the checkpoint was loaded onto; a run resumed with fewer visible GPUs
+    than it was saved with restores those it has."""
+    torch.set_rng_state(st["torch"].cpu())
     if "cuda" in st and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(st["cuda"])
+        for i, s in enumerate(list(st["cuda"])[: torch.cuda.device_count()]):
+            torch.cuda.set_rng_state(s.cpu(), i)
 
 
 def save_checkpoint(path: Path, fields, optimizer, step: int, cfg: Config, extra: dict | None = None) -> Path:
@@ -41,12 +46,14 @@ def save_checkpoint(path: Path, fields, optimizer, step: int, cfg: Config, extra
     return write_with(path, lambda p: torch.save(obj, p))
 
 
-def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Onto the CPU, whatever the training device: `load_state_dict` copies onto the parameters' device, and
+    the generator states must be CPU tensors (a CUDA map_location made every resume on a GPU fail)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: checkpoint file is missing")
     try:
-        ck = torch.load(path, map_location=device, weights_only=True)
+        ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
         first = (str(e).splitlines() or ["empty or truncated file"])[0][:120]
         raise InputError(f"{path}: unreadable checkpoint ({type(e).__name__}: {first})") from None
@@ -127,7 +134,7 @@ def load_fields(run_dir: str | Path, device: torch.device | str | None = None):
     if not isinstance(info.get("scene"), str):
         raise InputError(f"{run_dir / RUN_INFO}: names no scene (\"scene\": the scene folder it was trained on)")
     scene = Scene.load(info["scene"], check_files=False)
-    ck = load_checkpoint(checkpoint_path(run_dir), dev)
+    ck = load_checkpoint(checkpoint_path(run_dir))
     n_train = len(scene.split_indices("train"))
     fields = FieldSet(cfg, n_train, scene.kind, final_var_cap=var_cap(cfg, cfg.train.iters)).to(dev)
     try:

@@ -162,7 +162,7 @@ def _views(run_dir: Path, scene, tcfg, gt, cfg: UncertaintyBenchConfig, out: Pat
     tr = Trainer(scene, tcfg, torch.device("cpu"))
     from ..checkpoint import load_checkpoint
 
-    ck = load_checkpoint(runs.checkpoint_path(run_dir), "cpu")
+    ck = load_checkpoint(runs.checkpoint_path(run_dir))
     tr.fields.load_state_dict(ck["fields"])
     tr.step_i = int(ck.get("step", tcfg.train.iters))
     tr.fields.eval()

@@ -621,7 +621,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
     bg_reason, app_reason, cap_reason = resolve_for_scene(cfg, scene)
     extended = None
     if resume:
-        ck = load_checkpoint(runs.checkpoint_path(run_dir), dev)
+        ck = load_checkpoint(runs.checkpoint_path(run_dir))
         check_same_config(runs.checkpoint_path(run_dir), ck, cfg)
         if extend_to is not None and extend_to != cfg.train.iters:
             extended = (cfg.train.iters, int(extend_to))
@@ -644,6 +644,7 @@ def fit(scene_dir: str | Path, run_dir: str | Path, config: Config | None = None
             trainer.manhattan.axes = torch.tensor(axes, dtype=torch.float32, device=dev)
         trainer.apply_stage(stage_at(cfg, trainer.step_i))
         set_rng_state(ck["rng"])
+        ck = None  # a second copy of the model and the optimiser state, held for the whole run otherwise
         _trim_log(run_dir, trainer.step_i)
     run_dir.mkdir(parents=True, exist_ok=True)
     for folder in (run_dir, runs.checkpoint_path(run_dir).parent):  # a kill -9 mid-write leaves its temp file

@@ -418,3 +418,38 @@ def test_grads_finite_sees_one_bad_value_in_a_dense_or_sparse_gradient(bad):
         table.grad = torch.sparse_coo_tensor(torch.tensor([[3, 8, 9, 20, 41]]), vals, (50, 2))
         empty.grad = torch.sparse_coo_tensor(torch.zeros((1, 0), dtype=torch.long), torch.zeros(0, 2), (7, 2))
         assert _grads_finite(opt) is (bad is None)
+
+
+def test_generator_states_resume_on_fewer_gpus_and_skip_cuda_on_a_cpu_run(monkeypatch):
+    """A resume restores CPU byte tensors, only for the GPUs it has; a CPU run never asks CUDA for its states."""
+    from neudon_core import checkpoint as ck_mod
+
+    restored = []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
+    monkeypatch.setattr(torch.cuda, "get_rng_state_all", lambda: pytest.fail("CUDA asked on a CPU run"))
+    assert set(ck_mod.rng_state()) == {"torch"}
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    monkeypatch.setattr(torch.cuda, "set_rng_state", lambda s, i: restored.append((s.device.type, s.dtype, i)))
+    state = torch.get_rng_state()
+    ck_mod.set_rng_state({"torch": state, "cuda": [state.clone(), state.clone()]})  # saved on two GPUs
+    assert restored == [("cpu", torch.uint8, 0)]
+
+
+def test_checkpoints_load_onto_the_cpu_whatever_the_device(tiny_scene, tmp_path, monkeypatch):
+    """load_state_dict copies onto the parameters' device; mapping the file onto the training device put the
+    generator states on the GPU, and every CUDA resume failed there (torch.set_rng_state takes CPU tensors)."""
+    import neudon_core.checkpoint as ck_mod
+
+    fit(tiny_scene, tmp_path / "run", tiny(iters=5), stop_at=3, show_progress=False)
+    seen = []
+    real = torch.load
+
+    def load(*a, **kw):
+        seen.append(kw.get("map_location"))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(ck_mod.torch, "load", load)
+    fit(tiny_scene, tmp_path / "run", tiny(iters=5), resume=True, show_progress=False)
+    assert seen == ["cpu"]
+    assert load_checkpoint(checkpoint_path(tmp_path / "run"))["step"] == 5
