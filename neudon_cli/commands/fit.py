@@ -18,7 +18,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         scene: Path = typer.Argument(..., help="scene folder (with scene.json)"),
         out: Optional[Path] = typer.Option(None, "-o", "--output", "--out", show_default="runs/<scene>-<preset>", help="run folder"),
         preset: Optional[str] = typer.Option(None, "--preset", "-p", metavar=preset_metavar(), show_default="neudonatello", help=preset_help()),
-        profile: Optional[ProfileName] = typer.Option(None, "--profile", show_default="paper with CUDA, else cpu",
+        profile: Optional[ProfileName] = typer.Option(None, "--profile", show_default="paper on CUDA (--device, or auto with a GPU), else cpu",
                                               help="paper (GPU) or cpu"),
         iters: Optional[int] = typer.Option(None, "--iters", "-n", show_default="the profile's (cpu 4700, paper 300000)", help="iterations (schedules scale with it); with "
                                             "--resume alone: lengthen the run, a finished one too"),
@@ -81,6 +81,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
             saved = Config.load(run_dir / CONFIG)  # --resume --set / --eval: on top of the run's own config
             preset, profile, file_values = saved.preset, saved.profile, saved.to_dict()
+        if profile is None and device is not None and file_values is None:
+            from neudon_core.device import pick_device
+
+            profile = "paper" if pick_device(device).type == "cuda" else "cpu"  # --device cpu on a GPU machine
         cfg = (resolve_config(preset or "neudonatello", profile, iters, list(set_), file_values,
                               str(config) if config is not None else "the run's config.json")
                if (explicit or not resume) else None)

@@ -37,7 +37,7 @@ def machine_info(device: str | None = None) -> dict[str, Any]:
         "device": str(dev),
     }
     if str(dev).startswith("cuda") and torch.cuda.is_available():
-        info["gpu"] = torch.cuda.get_device_name(0)
+        info["gpu"] = torch.cuda.get_device_name(torch.device(dev))  # cuda:N names its own card
     return info
 
 

@@ -85,6 +85,20 @@ def test_show_config_is_the_resolved_config(tiny_scene):
     assert json.loads(res.stdout) == resolve_config("geo-neus", "cpu", None, ["loss.ncc=0.2"]).to_dict()
 
 
+def test_default_profile_follows_the_device(tiny_scene, monkeypatch):
+    """On a GPU machine `fit --device cpu` gets the cpu profile, not the paper's 300k iterations on a CPU."""
+    import torch
+    from typer.testing import CliRunner
+
+    from neudon_cli.app import app
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    for extra, profile in ((["--device", "cpu"], "cpu"), ([], "paper")):
+        res = CliRunner().invoke(app, ["fit", str(tiny_scene), *extra, "--show-config"])
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout)["profile"] == profile
+
+
 def test_help_keeps_bracketed_defaults():
     r = run_cli("mesh", "--help")
     assert "[default: RUN/mesh.ply]" in " ".join(r.stdout.split()) and "--keep-hidden" in r.stdout
