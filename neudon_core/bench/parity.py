@@ -63,26 +63,28 @@ def same_draws(seed: int) -> Iterator[None]:
 
 @contextlib.contextmanager
 def cpu_kernels(on: bool) -> Iterator[None]:
-    """The numba hash-grid kernels on or off for the duration (off: the torch path CUDA runs)."""
-    from ..fields import hashgrid_cpu
+    """The numba hash-grid kernels on or off for the duration. Off also takes the sums CUDA takes (gathers and
+    index_add_ instead of CSR products, fields/hashgrid_sparse.py), so a CPU target runs CUDA's ops."""
+    from ..fields import hashgrid_cpu, hashgrid_sparse
 
-    was = hashgrid_cpu.AVAILABLE
+    was, was_portable = hashgrid_cpu.AVAILABLE, hashgrid_sparse.PORTABLE
     hashgrid_cpu.AVAILABLE = bool(on) and was
+    hashgrid_sparse.PORTABLE = None if on else True
     try:
         yield
     finally:
-        hashgrid_cpu.AVAILABLE = was
+        hashgrid_cpu.AVAILABLE, hashgrid_sparse.PORTABLE = was, was_portable
 
 
 @dataclass
 class Side:
     device: torch.device
-    kernels: bool  # the numba CPU kernels (a CPU reference); False: the torch path
+    kernels: bool  # the numba CPU kernels (a CPU reference); False: the torch path with CUDA's sums
 
     @property
     def label(self) -> str:
         if self.device.type == "cpu":
-            return "cpu, numba kernels" if self.kernels else "cpu, torch path (as on CUDA)"
+            return "cpu, numba kernels" if self.kernels else "cpu, torch path with CUDA's ops"
         return str(self.device)
 
 

@@ -10,7 +10,10 @@ Why this shape: on a CPU the cost of a paper-size grid step is memory traffic, n
 Gradients w.r.t. the interpolation weights are built from differentiable ops (a gather with a sparse
 gradient), so input gradients and double backward (autograd of the analytic normal) work; the table
 gradient itself is not differentiable again (nothing in training needs a Hessian w.r.t. the table).
-All of it is plain torch, so the same code runs on CUDA (cuSPARSE) and CPU (MKL).
+All of it is plain torch. The CSR products hold columns that repeat or come unsorted within a row (a cell's
+corners hashed onto one row; an unstable sort): MKL sums such entries, and tests check it here, but cuSPARSE
+documents CSR as sorted and duplicate-free. So off the CPU the same sums are gathers and `index_add_`, whose
+semantics hold for any index; `PORTABLE = True` runs those on a CPU too (tests, `neudon bench parity`).
 """
 
 from __future__ import annotations
@@ -24,6 +27,13 @@ from torch import Tensor
 warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state")
 
 
+PORTABLE: bool | None = None  # None: CSR products on a CPU, gathers and index_add_ elsewhere; True / False force
+
+
+def portable(t: Tensor) -> bool:
+    return PORTABLE if PORTABLE is not None else t.device.type != "cpu"
+
+
 def _segments(idx: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Sort `idx`: (distinct rows ascending, order that sorts idx, CSR row pointer of the groups)."""
     srt, order = torch.sort(idx)
@@ -35,6 +45,9 @@ def _segments(idx: Tensor) -> tuple[Tensor, Tensor, Tensor]:
 
 def sum_rows(idx: Tensor, values: Tensor) -> tuple[Tensor, Tensor]:
     """(distinct idx ascending, per-row sums of `values` (M, F)): a coalesce without a random scatter."""
+    if portable(values):
+        rows, inv = torch.unique(idx, sorted=True, return_inverse=True)
+        return rows, values.new_zeros((rows.numel(), values.shape[1])).index_add_(0, inv, values)
     rows, order, crow = _segments(idx)
     ones = torch.ones(order.numel(), dtype=values.dtype, device=values.device)
     a = torch.sparse_csr_tensor(crow, order, ones, (rows.numel(), idx.numel()), check_invariants=False)
@@ -77,7 +90,7 @@ class _Interp(torch.autograd.Function):
     def forward(ctx, table: Tensor, weights: Tensor, idx: Tensor) -> Tensor:
         La, N, _, K = weights.shape
         F = table.shape[1]
-        if K == 1:  # one CSR x dense product for all levels: no (N, 8, F) gathered copy at all
+        if K == 1 and not portable(table):  # one CSR x dense product for all levels: no (N, 8, F) gathered copy
             crow = torch.arange(0, La * N * 8 + 1, 8, device=idx.device)
             a = torch.sparse_csr_tensor(
                 crow, idx.reshape(-1), weights.reshape(-1), (La * N, table.shape[0]), check_invariants=False
@@ -100,26 +113,49 @@ class _Interp(torch.autograd.Function):
         if ctx.needs_input_grad[0]:
             with torch.no_grad():
                 grad = grad.contiguous()
-                segs = [_segments(idx[lvl].reshape(-1)) for lvl in range(La)]
-                rows = torch.cat([seg[0] for seg in segs])
-                vals = grad.new_empty((rows.numel(), F))
-                start = 0
-                for lvl, (r, order, crow) in enumerate(segs):
-                    # corner entry (n, c) contributes sum_k W[n, c, k] * grad[n, k]: K CSR entries per corner
-                    if K == 1:
-                        cols = order // 8
-                    else:
-                        cols = (((order // 8) * K)[:, None] + torch.arange(K, device=idx.device)).reshape(-1)
-                    w = weights[lvl].reshape(N * 8, K).index_select(0, order).reshape(-1)
-                    a = torch.sparse_csr_tensor(crow * K, cols, w, (r.numel(), N * K), check_invariants=False)
-                    torch.mm(a, grad[lvl].reshape(N * K, F), out=vals[start : start + r.numel()])
-                    start += r.numel()
-                grad_table = sparse_rows(rows, vals, table.shape[0])
+                if portable(table):
+                    grad_table = _table_grad_portable(table, weights, idx, grad)
+                else:
+                    grad_table = _table_grad_csr(table, weights, idx, grad)
         if ctx.needs_input_grad[1]:
             # differentiable (for double backward): d out / d W[l, n, c, k] = table[idx[l, n, c]] . grad[l, n, k]
             g = row_gather(table, idx.reshape(-1)).view(La * N, 8, F)
             grad_w = torch.bmm(g, grad.reshape(La * N, K, F).transpose(1, 2)).view(La, N, 8, K)
         return grad_table, grad_w, None
+
+
+def _table_grad_portable(table: Tensor, weights: Tensor, idx: Tensor, grad: Tensor) -> Tensor:
+    """Corner (n, c) adds sum_k W[n, c, k] * grad[n, k] to its row: one bmm and one index_add_ per level."""
+    La, N = weights.shape[:2]
+    F = table.shape[1]
+    rows, vals = [], []
+    for lvl in range(La):
+        r, inv = torch.unique(idx[lvl].reshape(-1), sorted=True, return_inverse=True)
+        contrib = torch.bmm(weights[lvl], grad[lvl]).reshape(N * 8, F)  # (N, 8, K) @ (N, K, F)
+        rows.append(r)
+        vals.append(grad.new_zeros((r.numel(), F)).index_add_(0, inv, contrib))
+    return sparse_rows(torch.cat(rows), torch.cat(vals), table.shape[0])
+
+
+def _table_grad_csr(table: Tensor, weights: Tensor, idx: Tensor, grad: Tensor) -> Tensor:
+    """Per level one CSR x dense product over the corner rows sorted once (the CPU's: MKL, cache-friendly)."""
+    La, N, _, K = weights.shape
+    F = table.shape[1]
+    segs = [_segments(idx[lvl].reshape(-1)) for lvl in range(La)]
+    rows = torch.cat([seg[0] for seg in segs])
+    vals = grad.new_empty((rows.numel(), F))
+    start = 0
+    for lvl, (r, order, crow) in enumerate(segs):
+        # corner entry (n, c) contributes sum_k W[n, c, k] * grad[n, k]: K CSR entries per corner
+        if K == 1:
+            cols = order // 8
+        else:
+            cols = (((order // 8) * K)[:, None] + torch.arange(K, device=idx.device)).reshape(-1)
+        w = weights[lvl].reshape(N * 8, K).index_select(0, order).reshape(-1)
+        a = torch.sparse_csr_tensor(crow * K, cols, w, (r.numel(), N * K), check_invariants=False)
+        torch.mm(a, grad[lvl].reshape(N * K, F), out=vals[start : start + r.numel()])
+        start += r.numel()
+    return sparse_rows(rows, vals, table.shape[0])
 
 
 def interpolate(table: Tensor, weights: Tensor, idx: Tensor) -> Tensor:

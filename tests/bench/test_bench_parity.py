@@ -97,6 +97,6 @@ def test_bench_parity_cli(tiny_scene, tmp_path, monkeypatch, capsys):
     assert code == 0, text
     res = json.loads(out.read_text())
     assert res["ok"] and res["runs"][0]["preset"] == "baseline" and res["runs"][0]["checks"]
-    assert "cpu, torch path (as on CUDA) against cpu, numba kernels" in text
+    assert "cpu, torch path with CUDA's ops against cpu, numba kernels" in text
     code, err = run_cli(["bench", "parity", "--scene", tiny_scene, "--warm", "-1", "-o", out], monkeypatch, capsys)
     assert code != 0 and "--warm" in err and "Traceback" not in err

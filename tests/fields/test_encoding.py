@@ -414,3 +414,51 @@ def test_kernels_take_an_empty_batch():
     y, jac = fast.forward_with_jacobian(x)
     (fast(x).sum() + y.sum() + jac.sum()).backward()
     assert y.shape == (0, fast.out_dim) and jac.shape == (0, fast.out_dim, 3) and fast.table.grad._nnz() == 0
+
+
+@pytest.mark.parametrize("jacobian", [False, True])
+def test_portable_ops_match_the_csr_products(jacobian, monkeypatch):
+    """Off the CPU the fast path sums with gathers and index_add_ (cuSPARSE documents CSR as sorted and
+    duplicate-free; ours repeats a row where a cell's corners hash together): same features, same gradients."""
+    from neudon_core.fields import hashgrid_sparse
+
+    fast, ref = pair()
+    fast.use_kernels = False
+    x = ray_points(64, 48).requires_grad_()
+    w = torch.randn(fast.out_dim, generator=torch.Generator().manual_seed(4))
+    out = {}
+    for portable in (False, True):
+        monkeypatch.setattr(hashgrid_sparse, "PORTABLE", portable)
+        fast.table.grad, x.grad = None, None
+        if jacobian:
+            y, jac = fast.forward_with_jacobian(x)
+            loss = (y @ w).sin().sum() + jac.square().sum()
+        else:
+            y = fast(x)
+            loss = (y @ w).sin().sum()
+        loss.backward()
+        g = fast.table.grad
+        assert g.is_sparse and bool((g._indices()[0][1:] > g._indices()[0][:-1]).all())  # coalesced rows
+        out[portable] = (y.detach(), g, None if x.grad is None else x.grad.clone())
+    assert rel(out[True][0], out[False][0]) < 1e-6
+    assert rel(out[True][1], out[False][1]) < 1e-5
+    if out[False][2] is not None:
+        assert rel(out[True][2], out[False][2]) < 1e-5
+    # and both against the reference implementation (plain dense gathers, no sparse gradient)
+    ref.table.grad = None
+    y = ref.forward_with_jacobian(x)[0] if jacobian else ref(x)
+    assert rel(out[True][0], y.detach()) < 1e-6
+
+
+def test_portable_sum_rows_is_a_coalesce(monkeypatch):
+    from neudon_core.fields import hashgrid_sparse
+
+    idx = torch.tensor([5, 2, 5, 9, 2, 2])
+    vals = torch.arange(12.0).reshape(6, 2)
+    got = {}
+    for portable in (False, True):
+        monkeypatch.setattr(hashgrid_sparse, "PORTABLE", portable)
+        got[portable] = hashgrid_sparse.sum_rows(idx, vals)
+    want = torch.sparse_coo_tensor(idx[None], vals, (10, 2)).coalesce()
+    for rows, summed in got.values():
+        assert torch.equal(rows, want.indices()[0]) and torch.allclose(summed, want.values())
