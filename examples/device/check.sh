@@ -2,8 +2,9 @@
 # The prepared GPU check: CUDA correctness and speed of the training step and of mesh extraction (issue 16,
 # acceptance 2: `neudonatello` / `baseline` s/it at the paper profile). Run examples/device/prepare.sh here
 # first, then on the device machine, from the repository root:
-#     run(command="bash examples/device/check.sh", carry=[".device"], timeout_s=580)
-# About 8 minutes on one H100 in all (estimated; each part has its own time limit). PARTS selects parts
+#     run(command="bash examples/device/check.sh", carry=[".device"], timeout_s=450)
+# The parts run most important first, each under its own time limit (570 s if every one ran out; the GPU
+# times are not known yet, so the call's limit may cut the last part: its log still comes back). PARTS selects parts
 # for a rerun, e.g. PARTS=step,mesh. Everything lands in $OUT: log.txt, step.json, parity.json, fit.json,
 # mesh.json (the device tool brings back at most 8 files). DEVICE, MESH_RES and FIT_ARGS exist for a dry run
 # on a CPU: DEVICE=cpu MESH_RES=256 FIT_ARGS="--iters 40" bash examples/device/check.sh
@@ -11,7 +12,7 @@ set -uo pipefail
 OUT=${OUT:-device-out}
 mkdir -p "$OUT"
 PARTS=${PARTS:-env,tests,step,parity,fit,mesh}
-DEVICE=${DEVICE:-cuda} MESH_RES=${MESH_RES:-2048} FIT_ARGS=${FIT_ARGS:-}
+DEVICE=${DEVICE:-cuda} MESH_RES=${MESH_RES:-2048} FIT_ARGS=${FIT_ARGS:---iters 1500}
 SCENE=$PWD/.device/bench_scene
 FIT_SCENE=$PWD/.device/demo_nomask
 RUN=${TMPDIR:-/tmp}/neudon-device-run
@@ -33,30 +34,30 @@ if has env; then
 fi
 if has tests; then  # the CUDA tests of the suite (they skip without CUDA, so CI never runs them)
     part tests
-    timeout 240 python3 -m pytest -q -p no:cacheprovider tests/fields/test_encoding.py \
+    timeout 90 python3 -m pytest -q -p no:cacheprovider tests/fields/test_encoding.py \
         tests/bench/test_bench_parity.py -k cuda -rs 2>&1 | tail -n 15 | tee -a "$log"
 fi
 if has step; then  # acceptance 2: the ratio at the paper profile, the cpu profile's beside it
     part step
-    timeout 240 "${NEUDON[@]}" bench step --scene "$SCENE" --profiles cpu,paper --presets baseline,neudonatello \
+    timeout 120 "${NEUDON[@]}" bench step --scene "$SCENE" --profiles cpu,paper --presets baseline,neudonatello \
         --steps 10 --device "$DEVICE" -o "$OUT/step.json" 2>&1 | tail -n 14 | tee -a "$log"
 fi
 if has parity; then  # the paper profile's step on CUDA against the CPU kernels, from the same weights
     part parity
-    timeout 240 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles cpu,paper --warm 10 --device "$DEVICE" \
+    timeout 120 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles cpu,paper --warm 10 --device "$DEVICE" \
         -o "$OUT/parity.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
 fi
-if has fit; then  # a whole default fit on CUDA (cpu profile): compare with the CPU's 34.74 dB (benchmarks.md)
+if has fit; then  # 1500 iterations of the cpu profile on CUDA: the CPU's held-out PSNR for the same is in benchmarks.md
     part fit
     rm -rf "$RUN"
-    timeout -s INT 300 "${NEUDON[@]}" fit "$FIT_SCENE" -o "$RUN" --profile cpu --device "$DEVICE" --no-tensorboard \
+    timeout -s INT 150 "${NEUDON[@]}" fit "$FIT_SCENE" -o "$RUN" --profile cpu --device "$DEVICE" --no-tensorboard \
         $FIT_ARGS 2>&1 | tail -n 12 | tee -a "$log"
     [[ -f $RUN/run.json ]] && cp "$RUN/run.json" "$OUT/fit.json"
 fi
 if has mesh; then  # narrow-band marching cubes at 2048^3 on CUDA, of the fitted run (or an analytic field)
     part mesh
     if [[ -f $RUN/run.json ]]; then src=(--run "$RUN"); else src=(--field sphere); fi
-    timeout 200 "${NEUDON[@]}" bench mesh "${src[@]}" --res "$MESH_RES" --compare-res 256 --device "$DEVICE" -o "$OUT/mesh.json" \
+    timeout 90 "${NEUDON[@]}" bench mesh "${src[@]}" --res "$MESH_RES" --compare-res 256 --device "$DEVICE" -o "$OUT/mesh.json" \
         2>&1 | tail -n 22 | tee -a "$log"
 fi
 part done
