@@ -3,15 +3,15 @@
 # acceptance 2: `neudonatello` / `baseline` s/it at the paper profile). Run examples/device/prepare.sh here
 # first, then on the device machine, from the repository root:
 #     run(command="bash examples/device/check.sh", carry=[".device"], timeout_s=450)
-# The parts run most important first, each under its own time limit (570 s if every one ran out; the GPU
+# The parts run most important first, each under its own time limit (690 s if every one ran out; the GPU
 # times are not known yet, so the call's limit may cut the last part: its log still comes back). PARTS selects parts
 # for a rerun, e.g. PARTS=step,mesh. Everything lands in $OUT: log.txt, step.json, parity.json, fit.json,
-# mesh.json (the device tool brings back at most 8 files). DEVICE, MESH_RES and FIT_ARGS exist for a dry run
+# mesh.json, profile.txt (the device tool brings back at most 8 files). DEVICE, MESH_RES and FIT_ARGS exist for a dry run
 # on a CPU: DEVICE=cpu MESH_RES=256 FIT_ARGS="--iters 40" bash examples/device/check.sh
 set -uo pipefail
 OUT=${OUT:-device-out}
 mkdir -p "$OUT"
-PARTS=${PARTS:-env,tests,step,parity,fit,mesh}
+PARTS=${PARTS:-env,tests,step,parity,fit,mesh,profile}
 DEVICE=${DEVICE:-cuda} MESH_RES=${MESH_RES:-2048} FIT_ARGS=${FIT_ARGS:---iters 1500}
 SCENE=$PWD/.device/bench_scene
 FIT_SCENE=$PWD/.device/demo_nomask
@@ -59,5 +59,13 @@ if has mesh; then  # narrow-band marching cubes at 2048^3 on CUDA, of the fitted
     if [[ -f $RUN/run.json ]]; then src=(--run "$RUN"); else src=(--field sphere); fi
     timeout 90 "${NEUDON[@]}" bench mesh "${src[@]}" --res "$MESH_RES" --compare-res 256 --device "$DEVICE" -o "$OUT/mesh.json" \
         2>&1 | tail -n 22 | tee -a "$log"
+fi
+if has profile; then  # where a paper-profile step's GPU time goes, both presets (for acceptance 2's ratio)
+    part profile
+    for preset in baseline neudonatello; do
+        timeout 60 python3 examples/device/profile_step.py "$SCENE" "$preset" paper "$DEVICE" 2>&1 \
+            | grep -v USDT >> "$OUT/profile.txt"
+    done
+    grep "^==" "$OUT/profile.txt" | tee -a "$log"
 fi
 part done
