@@ -81,7 +81,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
             saved = Config.load(run_dir / CONFIG)  # --resume --set / --eval: on top of the run's own config
             preset, profile, file_values = saved.preset, saved.profile, saved.to_dict()
-        if profile is None and device is not None and file_values is None:
+        if profile is None and device is not None:
             from neudon_core.device import pick_device
 
             profile = "paper" if pick_device(device).type == "cuda" else "cpu"  # --device cpu on a GPU machine
