@@ -3,10 +3,10 @@
 # acceptance 2: `neudonatello` / `baseline` s/it at the paper profile). Run examples/device/prepare.sh here
 # first, then on the device machine, from the repository root:
 #     run(command="bash examples/device/check.sh", carry=[".device"], timeout_s=450)
-# The parts run most important first, each under its own time limit (690 s if every one ran out; the GPU
+# The parts run most important first, each under its own time limit (840 s if every one ran out; the GPU
 # times are not known yet, so the call's limit may cut the last part: its log still comes back). PARTS selects parts
-# for a rerun, e.g. PARTS=step,mesh. Everything lands in $OUT: log.txt, step.json, parity.json, fit.json,
-# mesh.json, profile.txt (the device tool brings back at most 8 files). DEVICE, MESH_RES and FIT_ARGS exist for a dry run
+# for a rerun, e.g. PARTS=step,mesh. Everything lands in $OUT: log.txt, step.json, parity.json,
+# parity-paper.json, parity-room.json, fit.json, mesh.json, profile.txt (the device tool brings back 8 at most). DEVICE, MESH_RES and FIT_ARGS exist for a dry run
 # on a CPU: DEVICE=cpu MESH_RES=256 FIT_ARGS="--iters 40" bash examples/device/check.sh
 set -uo pipefail
 OUT=${OUT:-device-out}
@@ -15,13 +15,14 @@ PARTS=${PARTS:-env,tests,step,parity,fit,mesh,profile}
 DEVICE=${DEVICE:-cuda} MESH_RES=${MESH_RES:-2048} FIT_ARGS=${FIT_ARGS:---iters 1500}
 SCENE=$PWD/.device/bench_scene
 FIT_SCENE=$PWD/.device/demo_nomask
+ROOM=$PWD/.device/bench_room
 RUN=${TMPDIR:-/tmp}/neudon-device-run
 export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" NEUDON_PARITY_SCENE=$SCENE
 log=$OUT/log.txt
 NEUDON=(python3 -c "from neudon_cli.app import main; main()")  # no console script without a pip install there
 has() { [[ ",$PARTS," == *",$1,"* ]]; }
 part() { echo "== $1 ($(date +%T))" | tee -a "$log"; }
-if [[ ! -f $SCENE/scene.json || ! -f $FIT_SCENE/scene.json ]]; then
+if [[ ! -f $SCENE/scene.json || ! -f $FIT_SCENE/scene.json || ! -f $ROOM/scene.json ]]; then
     echo "no .device/ scenes: run examples/device/prepare.sh first and carry .device" | tee -a "$log"
     exit 2
 fi
@@ -44,8 +45,12 @@ if has step; then  # acceptance 2: the ratio at the paper profile, the cpu profi
 fi
 if has parity; then  # the paper profile's step on CUDA against the CPU kernels, from the same weights
     part parity
-    timeout 120 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles cpu,paper --warm 10 --device "$DEVICE" \
+    timeout 60 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles cpu --warm 10 --device "$DEVICE" \
         -o "$OUT/parity.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
+    timeout 150 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles paper --warm 5 --device "$DEVICE" \
+        -o "$OUT/parity-paper.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
+    timeout 60 "${NEUDON[@]}" bench parity --scene "$ROOM" --profiles cpu --warm 10 --device "$DEVICE" \
+        -o "$OUT/parity-room.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
 fi
 if has fit; then  # 1500 iterations of the cpu profile on CUDA: the CPU's held-out PSNR for the same is in benchmarks.md
     part fit

@@ -17,5 +17,9 @@ nomask = root / "demo_nomask"  # bench real's demo_nomask: the demo object, 64 v
 if not (nomask / "scene.json").is_file():
     generate_scene(nomask, "object", None, None, None, progress=False, masks=False)
 print("fit scene:", nomask)
+room = root / "bench_room"  # a small room for bench parity: the indoor paths (box start, room background, tier)
+if not (room / "scene.json").is_file():
+    generate_scene(room, "room", 12, 96, 72, progress=False)
+print("room:", room)
 PY
 du -sh .device
