@@ -53,6 +53,21 @@ def test_the_torch_path_matches_the_cpu_kernels(tiny_scene):
     assert r.ok, [c for c in r.checks if not c.ok]
 
 
+def test_the_torch_path_matches_the_cpu_kernels_in_a_room(tmp_path_factory):
+    """The indoor paths too: the box start, the room's background, the finer tier."""
+    from neudon_core.bench.parity import check_parity
+    from neudon_core.fields import hashgrid_cpu
+    from neudon_core.synthetic.scenes import generate_scene
+
+    if not hashgrid_cpu.ready():
+        pytest.skip("numba kernels unavailable here")
+    room = tmp_path_factory.mktemp("room") / "scene"
+    generate_scene(room, kind="room", n_views=6, width=32, height=24, spp=1, progress=False, test_every=3)
+    r = check_parity(room, "neudonatello", "cpu", torch.device("cpu"), warm=3, mesh_res=32)
+    assert r.ok, [c for c in r.checks if not c.ok]
+    assert sum(c.what.startswith("stage 2: grad") for c in r.checks) >= 2
+
+
 def test_parity_sees_a_wrong_torch_path(tiny_scene, monkeypatch):
     """The table 3 % off on the torch path only: the tables' gradients say so (3 % relative, per tensor)."""
     from neudon_core.bench.parity import check_parity
