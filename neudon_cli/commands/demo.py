@@ -20,7 +20,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         output: Path = typer.Option(Path("demo-out"), "-o", "--output", help="output folder (scene/, run/, report/)"),
         iters: Optional[int] = typer.Option(None, "--iters", help="training iterations [default: the profile's]"),
         profile: Optional[ProfileName] = typer.Option(None, "--profile",
-                                              help="[default: paper on a GPU, else cpu]"),
+                                              help="[default: cpu, on a GPU too: the paper profile's 300k "
+                                                   "iterations take hours even there]"),
         preset: str = typer.Option("neudonatello", "--preset", metavar=preset_metavar(), help=preset_help()),
         res: int = typer.Option(512, "--res", help="mesh cells per axis over [-1, 1]^3"),
         views: Optional[int] = typer.Option(None, "--views", help="synthetic views (every 8th is held out) [default: 64]"),

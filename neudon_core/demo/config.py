@@ -16,7 +16,7 @@ class DemoConfig:
     out: Path = Path("demo-out")
     kind: str = "object"  # built-in synthetic scene
     preset: str = "neudonatello"
-    profile: str | None = None  # None: cpu on a CPU, paper on a GPU
+    profile: str | None = None  # None: cpu, on a GPU too: a smoke test of minutes, not the paper's 300k iterations
     iters: int | None = None  # None: the profile's own default
     res: int = 512  # mesh cells per axis over [-1, 1]^3: voxel 0.0039, below the 0.005 threshold
     views: int | None = None  # None: the synthetic scene's default

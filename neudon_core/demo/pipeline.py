@@ -72,7 +72,7 @@ def run_demo(dc: DemoConfig) -> DemoResult:
 
     dc.validate()
     out = Path(dc.out)
-    cfg = resolve_config(dc.preset, dc.profile, dc.iters, dc.overrides)  # config errors before any work
+    cfg = resolve_config(dc.preset, dc.profile or "cpu", dc.iters, dc.overrides)  # config errors before any work
     prepare_out_dir(out, dc.force)
     write_json(out / MARKER, {"what": "neudon demo", "status": "running", "settings": _settings(dc, cfg)})
     n = len(PHASES)

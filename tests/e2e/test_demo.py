@@ -35,3 +35,24 @@ def test_tiny_demo_writes_the_report(tmp_path):
     # running again into the same folder is refused without --force (nothing is overwritten)
     with pytest.raises(InputError, match="not empty"):
         run_demo(DemoConfig(out=out, profile="cpu", iters=60, res=64, views=9, size=48, overrides=TINY, progress=False))
+
+
+def test_the_demo_takes_the_cpu_profile_on_a_gpu_too(tmp_path, monkeypatch):
+    """A smoke test of minutes: the paper profile's 300k iterations would take hours on a GPU."""
+    import torch
+
+    import neudon_core.train as train_mod
+    from neudon_core.demo import pipeline
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+    real = train_mod.resolve_config
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(train_mod, "resolve_config", lambda *a, **k: seen.append(real(*a, **k)) or seen[-1])
+    monkeypatch.setattr(pipeline, "prepare_out_dir", lambda *a: (_ for _ in ()).throw(Stop()))
+    for profile, want in ((None, "cpu"), ("paper", "paper")):
+        with pytest.raises(Stop):
+            run_demo(DemoConfig(out=tmp_path / "d", profile=profile, progress=False))
+        assert seen[-1].profile == want
