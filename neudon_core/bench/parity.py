@@ -24,6 +24,9 @@ LOSS_RTOL = 1e-3
 GRAD_RTOL = 1e-2
 RENDER_MIN_DB = 40.0  # PSNR of the target's render against the reference's
 MESH_MAX_CHAMFER_VOXELS = 0.05
+# Shares of samples past a threshold move by one sample's worth where a value sits on it: absolute, not relative.
+SHARE_KEYS = ("mc_share", "s_free")
+SHARE_ATOL = 5e-3
 
 _RANDOM = ("rand", "randn", "rand_like", "randn_like", "randint", "randperm")
 
@@ -143,6 +146,10 @@ def _compare_step(res: ParityResult, stage: int, ref_rec, ref_g, tgt_rec, tgt_g)
         if not isinstance(t, float) or not math.isfinite(t):
             res.checks.append(Check(f"stage {stage}: {k}", math.inf, LOSS_RTOL, False, "missing or not finite on the target"))
             continue
+        if k in SHARE_KEYS:
+            d = abs(v - t)
+            res.checks.append(Check(f"stage {stage}: {k}", d, SHARE_ATOL, d <= SHARE_ATOL, f"{v:.6g} vs {t:.6g} (absolute)"))
+            continue
         r = _rel(v, t)
         res.checks.append(Check(f"stage {stage}: {k}", r, LOSS_RTOL, r <= LOSS_RTOL, f"{v:.6g} vs {t:.6g}"))
     for name, ga in ref_g.items():
@@ -250,7 +257,8 @@ def check_parity(scene_dir: str | Path, preset: str, profile: str, target: torch
 
 def result_dict(results: list[ParityResult]) -> dict[str, Any]:
     return {"ok": all(r.ok for r in results),
-            "tolerances": {"loss_rtol": LOSS_RTOL, "grad_rtol": GRAD_RTOL, "render_min_db": RENDER_MIN_DB,
+            "tolerances": {"loss_rtol": LOSS_RTOL, "share_atol": SHARE_ATOL, "grad_rtol": GRAD_RTOL,
+                           "render_min_db": RENDER_MIN_DB,
                            "mesh_max_chamfer_voxels": MESH_MAX_CHAMFER_VOXELS},
             "runs": [{**{k: v for k, v in asdict(r).items() if k != "checks"}, "ok": r.ok,
                       "checks": [asdict(c) for c in r.checks]} for r in results]}
