@@ -3,7 +3,7 @@
 # acceptance 2: `neudonatello` / `baseline` s/it at the paper profile). Run examples/device/prepare.sh here
 # first, then on the device machine, from the repository root:
 #     run(command="bash examples/device/check.sh", carry=[".device"], timeout_s=450)
-# The parts run most important first, each under its own time limit (840 s if every one ran out; the GPU
+# The parts run most important first, each under its own time limit (900 s if every one ran out; the GPU
 # times are not known yet, so the call's limit may cut the last part: its log still comes back). PARTS selects parts
 # for a rerun, e.g. PARTS=step,mesh. Everything lands in $OUT: log.txt, step.json, parity.json,
 # parity-paper.json, parity-room.json, fit.json, mesh.json, profile.txt (the device tool brings back 8 at most). DEVICE, MESH_RES and FIT_ARGS exist for a dry run
@@ -45,12 +45,12 @@ if has step; then  # acceptance 2: the ratio at the paper profile, the cpu profi
 fi
 if has parity; then  # the paper profile's step on CUDA against the CPU kernels, from the same weights
     part parity
-    timeout 60 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles cpu --warm 10 --device "$DEVICE" \
-        -o "$OUT/parity.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
+    timeout 120 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles cpu --warm 10 --device "$DEVICE" \
+        --presets baseline,neudonatello,ambiguity,neuralangelo,geo-neus,neuralwarp -o "$OUT/parity.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
     timeout 150 "${NEUDON[@]}" bench parity --scene "$SCENE" --profiles paper --warm 5 --device "$DEVICE" \
         -o "$OUT/parity-paper.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
     timeout 60 "${NEUDON[@]}" bench parity --scene "$ROOM" --profiles cpu --warm 10 --device "$DEVICE" \
-        -o "$OUT/parity-room.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
+        --presets neudonatello,manhattan -o "$OUT/parity-room.json" 2>&1 | grep -E "over|parity|wrote|rror" | tee -a "$log"
 fi
 if has fit; then  # 1500 iterations of the cpu profile on CUDA: the CPU's held-out PSNR for the same is in benchmarks.md
     part fit
