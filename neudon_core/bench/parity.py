@@ -247,12 +247,27 @@ def check_parity(scene_dir: str | Path, preset: str, profile: str, target: torch
         c = agree["chamfer_voxels"]
         res.checks.append(Check(f"mesh at {mesh_res}^3: Chamfer target vs reference", c, MESH_MAX_CHAMFER_VOXELS,
                                 c <= MESH_MAX_CHAMFER_VOXELS, f"voxels; faces {len(ma.faces):,} vs {len(mb.faces):,}"))
+        _compare_vertex_attributes(res, ma, mb)
     else:
         res.checks.append(Check(f"mesh at {mesh_res}^3", 0.0, 0.0, len(ma.faces) == len(mb.faces),
                                 f"faces {len(ma.faces)} vs {len(mb.faces)} (no surface yet)"))
     if progress is not None:
         progress()
     return res
+
+
+def _compare_vertex_attributes(res: ParityResult, ma, mb) -> None:
+    """Vertex colours and SDF variance, where both meshes came out vertex for vertex the same (else they are not
+    comparable one to one, and the Chamfer check speaks for the geometry)."""
+    if len(ma.vertices) != len(mb.vertices) or not np.allclose(ma.vertices, mb.vertices, atol=1e-6):
+        return
+    if ma.colors is not None and mb.colors is not None:
+        d = float(np.abs(ma.colors.astype(int) - mb.colors.astype(int)).max()) if len(ma.colors) else 0.0
+        res.checks.append(Check("mesh: vertex colours, largest difference", d, 2.0, d <= 2.0, "of 255"))
+    if ma.variance is not None and mb.variance is not None and len(ma.variance):
+        a, b = ma.variance.astype(np.float64), mb.variance.astype(np.float64)
+        r = float(np.linalg.norm(a - b) / max(np.linalg.norm(a), 1e-30))
+        res.checks.append(Check("mesh: vertex SDF variance", r, LOSS_RTOL, r <= LOSS_RTOL, "relative"))
 
 
 def result_dict(results: list[ParityResult]) -> dict[str, Any]:

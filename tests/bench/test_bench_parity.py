@@ -49,7 +49,8 @@ def test_the_torch_path_matches_the_cpu_kernels(tiny_scene):
     assert "stage 1: nll" in names  # the NLL is a stage-1 term
     for stage in (1, 2):
         assert f"stage {stage}: grad fg" in names and f"stage {stage}: loss" in names
-    assert any(n.startswith("render") for n in names) and any(n.startswith("mesh") for n in names)
+    assert any(n.startswith("render") for n in names) and any(n.startswith("mesh at") for n in names)
+    assert "mesh: vertex colours, largest difference" in names and "mesh: vertex SDF variance" in names
     assert r.ok, [c for c in r.checks if not c.ok]
 
 
