@@ -125,15 +125,15 @@ class _Interp(torch.autograd.Function):
 
 
 def _table_grad_portable(table: Tensor, weights: Tensor, idx: Tensor, grad: Tensor) -> Tensor:
-    """Corner (n, c) adds sum_k W[n, c, k] * grad[n, k] to its row: one bmm and one index_add_ per level."""
+    """Corner (n, c) adds sum_k W[n, c, k] * grad[n, k] to its row: one bmm and one sum_rows per level."""
     La, N = weights.shape[:2]
     F = table.shape[1]
     rows, vals = [], []
     for lvl in range(La):
-        r, inv = torch.unique(idx[lvl].reshape(-1), sorted=True, return_inverse=True)
         contrib = torch.bmm(weights[lvl], grad[lvl]).reshape(N * 8, F)  # (N, 8, K) @ (N, K, F)
+        r, v = sum_rows(idx[lvl].reshape(-1), contrib)  # the portable branch: unique + index_add_
         rows.append(r)
-        vals.append(grad.new_zeros((r.numel(), F)).index_add_(0, inv, contrib))
+        vals.append(v)
     return sparse_rows(torch.cat(rows), torch.cat(vals), table.shape[0])
 
 
