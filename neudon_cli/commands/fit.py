@@ -82,9 +82,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             saved = Config.load(run_dir / CONFIG)  # --resume --set / --eval: on top of the run's own config
             preset, profile, file_values = saved.preset, saved.profile, saved.to_dict()
         if profile is None and device is not None:
-            from neudon_core.device import pick_device
+            from neudon_core.method.config import default_profile
 
-            profile = "paper" if pick_device(device).type == "cuda" else "cpu"  # --device cpu on a GPU machine
+            profile = default_profile(device)  # --device cpu on a GPU machine: the cpu profile
         cfg = (resolve_config(preset or "neudonatello", profile, iters, list(set_), file_values,
                               str(config) if config is not None else "the run's config.json")
                if (explicit or not resume) else None)

@@ -275,10 +275,11 @@ def used_priors(cfg: "Config") -> tuple[str, ...]:
     return tuple(n for n in PRIORS if getattr(cfg.loss, n) > 0)
 
 
-def default_profile() -> str:
-    import torch
+def default_profile(device: str | None = None) -> str:
+    """paper where the run goes to CUDA (`--device`, or auto with a GPU), else cpu."""
+    from ..device import pick_device
 
-    return "paper" if torch.cuda.is_available() else "cpu"
+    return "paper" if pick_device(device).type == "cuda" else "cpu"
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:
