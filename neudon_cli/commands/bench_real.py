@@ -41,7 +41,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                               preset=preset, profile=profile, iters=iters, res=res, overrides=list(set_),
                               pictures=pictures, device=device, cached_only=cached)
         entries = run_real_bench(cfg)
-        results.print(rich_table(entries))
+        results.print(rich_table(entries, results))
         if markdown is not None:
             from neudon_core.report.markdown import replace_section
 

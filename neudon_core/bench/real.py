@@ -253,15 +253,11 @@ HEADERS = ["capture", "kind", "background", "images", "held-out PSNR (in masks)"
            "largest component", "cut outside ROI", "faces", "s/it", "fit", "total", "warnings"]
 
 
-def rich_table(results: list[dict[str, Any]]):
-    from rich.table import Table
+def rich_table(results: list[dict[str, Any]], console=None):
+    """`console`: turn the table a column per capture where its row per capture is wider than that terminal."""
+    from ..report.tables import result_table
 
-    t = Table(title="neudon bench real")
-    for i, h in enumerate(HEADERS):
-        t.add_column(h, justify="left" if i < 4 else "right")
-    for r in results:
-        t.add_row(*_row(r))
-    return t
+    return result_table("neudon bench real", HEADERS, [_row(r) for r in results], left=4, console=console)
 
 
 def markdown_section(results: list[dict[str, Any]], command: str) -> str:
