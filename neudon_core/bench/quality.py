@@ -428,7 +428,7 @@ def seed_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
 
 
 def rich_tables(report: dict[str, Any]):
-    from rich.table import Table
+    from ..report.tables import result_table
 
     heads, main, sheads, sweep = table_rows(report)
     seed_h, seed_r = seed_rows(report)
@@ -437,12 +437,7 @@ def rich_tables(report: dict[str, Any]):
                            ("N_mc sweep (neudonatello)", sheads, sweep), ("training seeds (mean ± spread)", seed_h, seed_r)):
         if not rows:
             continue
-        t = Table(title=title)
-        for i, c in enumerate(h):
-            t.add_column(c, justify="left" if i < 2 else "right")
-        for r in rows:
-            t.add_row(*r)
-        out.append(t)
+        out.append(result_table(title, h, rows, left=2))
     return out
 
 
